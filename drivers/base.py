@@ -1,0 +1,140 @@
+"""The device interfaces orthod talks to.
+
+Units: every length is in mm, every position in stage machine coordinates
+(O-XYZ) for stages and encoders, and in each sensor's own reading for
+displacement sensors. A reading that is not a valid number raises one of
+the errors of :mod:`drivers.errors`; no device ever returns a clipped or
+made-up value.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from drivers.errors import TravelLimitError
+
+AXES: tuple[str, str, str] = ("x", "y", "z")
+SENSOR_NAMES: tuple[str, str, str] = ("a", "b", "c")
+Vec3 = tuple[float, float, float]
+
+
+class Clock:
+    """Wall-clock time. Simulated benches substitute a virtual clock."""
+
+    def now(self) -> float:
+        """Seconds, monotonic."""
+        return time.monotonic()
+
+    def sleep(self, seconds: float) -> None:
+        if seconds > 0:
+            time.sleep(seconds)
+
+
+class DisplacementSensors(ABC):
+    """Sensors A, B, C read together (one request on their bus).
+
+    ``read`` returns mm per sensor name. A sensor outside its range raises
+    :class:`drivers.errors.SensorOutOfRange` naming it.
+    """
+
+    names: tuple[str, ...] = SENSOR_NAMES
+
+    @abstractmethod
+    def read(self) -> dict[str, float]: ...
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release the transport (the bus owner closes shared ports)."""
+
+
+class LinearEncoders(ABC):
+    """The stage's grating rulers, one per axis, read together."""
+
+    axes: tuple[str, ...] = AXES
+
+    @abstractmethod
+    def read(self) -> dict[str, float]:
+        """Position in mm per axis."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release the transport."""
+
+
+class Stage(ABC):
+    """A three-axis positioning stage commanded in machine coordinates (mm)."""
+
+    travel_mm: Mapping[str, tuple[float, float]]
+    feed_mm_min: float
+    name: str = "stage"
+
+    def check_target(self, target: Vec3) -> None:
+        """Refuse a target outside ``travel_mm`` before anything is sent."""
+        for axis, value in zip(AXES, target, strict=True):
+            lo, hi = self.travel_mm[axis]
+            if not (lo - 1e-9 <= value <= hi + 1e-9):
+                raise TravelLimitError(axis, value, (lo, hi), device=self.name)
+
+    @abstractmethod
+    def connect(self) -> None:
+        """Bring the controller to a state where it accepts moves."""
+
+    @abstractmethod
+    def home(self) -> None:
+        """Run the homing cycle; blocks until done."""
+
+    @abstractmethod
+    def move_to(self, target: Vec3) -> None:
+        """Absolute move; returns once the controller reports idle at the target."""
+
+    @abstractmethod
+    def position(self) -> Vec3:
+        """The controller's own idea of its position (not the rulers')."""
+
+    @abstractmethod
+    def stop(self) -> None:
+        """Stop motion at once (feed hold + reset). Safe to call from any thread."""
+
+    def move_time_s(self, start: Vec3, target: Vec3) -> float:
+        """Nominal duration of a straight move at the feed rate."""
+        dist = sum((b - a) ** 2 for a, b in zip(start, target, strict=True)) ** 0.5
+        return dist / (self.feed_mm_min / 60.0)
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release the transport."""
+
+
+@dataclass
+class Bench:
+    """Everything one bench has: built from a bench file, closed as one."""
+
+    name: str
+    sensors: DisplacementSensors | None
+    encoders: LinearEncoders | None
+    stage: Stage | None
+    clock: Clock = field(default_factory=Clock)
+    #: resolution of one sensor reading in mm (ADC step), for the estimator's floor
+    sensor_resolution_mm: float = 0.0
+    closers: list = field(default_factory=list)
+    #: the physical model behind a simulated bench (None on hardware)
+    sim_model: object | None = None
+
+    def close(self) -> None:
+        for dev in (self.sensors, self.encoders, self.stage):
+            if dev is not None:
+                try:
+                    dev.close()
+                except Exception:  # closing must never mask the error that got us here
+                    pass
+        for closer in self.closers:
+            try:
+                closer()
+            except Exception:
+                pass
+
+    def __enter__(self) -> Bench:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

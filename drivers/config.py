@@ -1,0 +1,138 @@
+"""Bench-file settings of the real drivers (SPEC §5): buses and devices.
+
+Each device model is tagged by ``driver``; an unknown driver is a
+validation error naming the field.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from drivers.analog import HGC_MODELS, ChannelScale, preset_scale
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+Range = tuple[float, float]
+
+
+class BusConfig(_Strict):
+    port: str = Field(description="/dev/ttyUSB0, socket://127.0.0.1:5020, rfc2217://…")
+    baudrate: int | None = Field(None, gt=0, description="default 9600; 115200 on a grbl bus")
+    parity: Literal["N", "E", "O"] = "N"
+    stopbits: Literal[1, 2] = 1
+    timeout_s: float = Field(0.2, gt=0, description="bound on the wait for one reply")
+    retries: int = Field(2, ge=0, description="retries of a transient failure")
+
+
+class HgcChannel(_Strict):
+    channel: int = Field(ge=0, le=15)
+    model: str | None = None
+    mm_per_volt: float | None = None
+    offset_mm: float | None = None
+    sign: Literal[1, -1] = 1
+
+    @field_validator("model")
+    @classmethod
+    def _model(cls, v: str | None) -> str | None:
+        if v is not None and v not in HGC_MODELS:
+            raise ValueError(f"unknown HG-C model {v!r}; known: {', '.join(HGC_MODELS)}")
+        return v
+
+    @model_validator(mode="after")
+    def _scale_given(self) -> HgcChannel:
+        if self.model is None and (self.mm_per_volt is None or self.offset_mm is None):
+            raise ValueError("give a model preset, or both mm_per_volt and offset_mm")
+        if self.mm_per_volt is not None and self.mm_per_volt == 0:
+            raise ValueError("mm_per_volt must not be 0")
+        return self
+
+    def scale(self) -> ChannelScale:
+        base = preset_scale(self.model) if self.model else ChannelScale(1.0, 0.0)
+        return ChannelScale(
+            mm_per_volt=self.mm_per_volt if self.mm_per_volt is not None else base.mm_per_volt,
+            offset_mm=self.offset_mm if self.offset_mm is not None else base.offset_mm,
+            sign=self.sign,
+        )
+
+
+class HgcModbusAiConfig(_Strict):
+    driver: Literal["hgc-modbus-ai"]
+    bus: str
+    device_id: int = Field(1, ge=1, le=247)
+    function: Literal[3, 4] = 3
+    encoding: Literal["offset-binary", "twos-complement"] = "offset-binary"
+    input_range_v: Range = (-5.0, 5.0)
+    channels: dict[Literal["a", "b", "c"], HgcChannel]
+
+    @field_validator("channels")
+    @classmethod
+    def _three(cls, v: dict[str, HgcChannel]) -> dict[str, HgcChannel]:
+        missing = {"a", "b", "c"} - set(v)
+        if missing:
+            raise ValueError(f"sensors a, b and c are all needed (missing {sorted(missing)})")
+        chans = [c.channel for c in v.values()]
+        if len(set(chans)) != len(chans):
+            raise ValueError("two sensors on the same channel")
+        return v
+
+
+class CounterChannel(_Strict):
+    # "register" would shadow ABCMeta.register on a pydantic model: keep the
+    # file's key, store it under another name.
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+    first_register: int = Field(alias="register", ge=0, le=65534)
+
+
+class ModbusCounterConfig(_Strict):
+    driver: Literal["modbus-counter"]
+    bus: str
+    device_id: int = Field(1, ge=1, le=247)
+    function: Literal[3, 4] = 3
+    word_order: Literal["little", "big"] = Field(
+        "little", description="little: first register is the low word (Advantech)"
+    )
+    counts_per_mm: float = Field(gt=0)
+    channels: dict[Literal["x", "y", "z"], CounterChannel]
+
+    @field_validator("channels")
+    @classmethod
+    def _three(cls, v: dict[str, CounterChannel]) -> dict[str, CounterChannel]:
+        missing = {"x", "y", "z"} - set(v)
+        if missing:
+            raise ValueError(f"encoders x, y and z are all needed (missing {sorted(missing)})")
+        return v
+
+
+class DroAsciiConfig(_Strict):
+    driver: Literal["dro-ascii"]
+    bus: str
+
+
+def _check_travel(v: dict[str, Range]) -> dict[str, Range]:
+    missing = {"x", "y", "z"} - set(v)
+    if missing:
+        raise ValueError(f"travel_mm needs x, y and z (missing {sorted(missing)})")
+    for axis, (lo, hi) in v.items():
+        if not lo < hi:
+            raise ValueError(f"travel_mm.{axis}: lower limit must be below upper")
+    return v
+
+
+class GrblConfig(_Strict):
+    driver: Literal["grbl"]
+    bus: str
+    feed_mm_min: float = Field(300.0, gt=0)
+    travel_mm: dict[Literal["x", "y", "z"], Range]
+    home_on_start: bool = False
+
+    _travel = field_validator("travel_mm")(classmethod(lambda cls, v: _check_travel(v)))
+
+
+SensorsConfig = HgcModbusAiConfig
+EncodersConfig = Annotated[ModbusCounterConfig | DroAsciiConfig, Field(discriminator="driver")]
+StageConfig = GrblConfig

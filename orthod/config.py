@@ -1,0 +1,357 @@
+"""Campaign, bench and analysis files (SPEC §5): pydantic models and loading.
+
+Every problem with a file becomes one :class:`orthod.errors.ConfigError`
+naming the file, the field path, the line where YAML knows it, and the
+reason; unknown keys are errors everywhere.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from drivers.config import BusConfig, EncodersConfig, SensorsConfig, StageConfig
+from orthod.errors import ConfigError
+from sim_backends.config import SimConfig
+
+Vec3 = tuple[float, float, float]
+AXIS_DIRECTIONS: dict[str, Vec3] = {
+    "x": (1.0, 0.0, 0.0),
+    "y": (0.0, 1.0, 0.0),
+    "z": (0.0, 0.0, 1.0),
+}
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+# -- analysis ------------------------------------------------------------------
+class OutlierConfig(_Strict):
+    method: Literal["robust", "fixed", "none"] = "robust"
+    k: float = Field(3.0, gt=0, description="robust: threshold = k × robust RMS distance")
+    max_fraction: float = Field(0.2, ge=0, lt=1, description="most of a line's points removed")
+    threshold_mm: float = Field(0.02, gt=0, description="fixed: the paper's 0.02 mm")
+
+
+class UncertaintyConfig(_Strict):
+    method: Literal["closed-form", "monte-carlo"] = "closed-form"
+    k: float = Field(2.0, gt=0, description="coverage factor: U = k·u")
+    trials: int = Field(20000, ge=100, le=2_000_000)
+    seed: int = 0
+
+
+class ArtifactConfig(_Strict):
+    """Type-B inputs from the gauge block's calibration certificate."""
+
+    face_squareness_deg: float = Field(
+        0.0, ge=0, description="standard uncertainty of the squareness of its faces, deg"
+    )
+
+
+class SensorBudgetConfig(_Strict):
+    """Type-B inputs of the sensors (defaults zero)."""
+
+    scale_rel: float = Field(0.0, ge=0, description="relative standard uncertainty of scale")
+    linearity_mm: float = Field(0.0, ge=0, description="standard uncertainty of linearity, mm")
+
+
+class AnalysisConfig(_Strict):
+    method: Literal["orthod", "paper"] = Field(
+        "orthod",
+        description="paper: plain TLS, fixed 0.02 mm rejection, no scale calibration",
+    )
+    outliers: OutlierConfig = Field(default_factory=OutlierConfig)
+    threshold_deg: float = Field(0.05, gt=0, description="T_abc of the paper's Table 1")
+    scale_calibration: Literal["auto", "encoder", "none"] = "auto"
+    uncertainty: UncertaintyConfig = Field(default_factory=UncertaintyConfig)
+    artifact: ArtifactConfig = Field(default_factory=ArtifactConfig)
+    sensors: SensorBudgetConfig = Field(default_factory=SensorBudgetConfig)
+
+    def effective(self) -> AnalysisConfig:
+        """The settings actually used: ``method: paper`` fixes the paper's choices."""
+        if self.method != "paper":
+            return self
+        return self.model_copy(
+            update={
+                "outliers": OutlierConfig(method="fixed", threshold_mm=0.02),
+                "scale_calibration": "none",
+            }
+        )
+
+
+# -- bench ---------------------------------------------------------------------
+class BenchConfig(_Strict):
+    name: str = "bench"
+    buses: dict[str, BusConfig] = Field(default_factory=dict)
+    sensors: SensorsConfig | None = None
+    encoders: EncodersConfig | None = None
+    stage: StageConfig | None = None
+    sim: SimConfig | None = None
+    wire_log: str | None = Field(None, description="file recording every frame on every bus")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> BenchConfig:
+        if self.sim is not None:
+            if self.sensors or self.encoders or self.stage:
+                raise ValueError("a simulated bench (sim:) has no sensors/encoders/stage sections")
+            return self
+        if self.sensors is None or self.stage is None:
+            raise ValueError("a bench needs sensors and stage sections (or a sim: mapping)")
+        for section in (self.sensors, self.encoders, self.stage):
+            if section is not None and section.bus not in self.buses:
+                raise ValueError(
+                    f"{section.driver}: bus {section.bus!r} is not defined under buses "
+                    f"(defined: {', '.join(self.buses) or 'none'})"
+                )
+        return self
+
+    @property
+    def travel_mm(self) -> dict[str, tuple[float, float]]:
+        src = self.sim.stage.travel_mm if self.sim is not None else self.stage.travel_mm
+        return {k: (float(v[0]), float(v[1])) for k, v in src.items()}
+
+    @property
+    def feed_mm_min(self) -> float:
+        return self.sim.stage.feed_mm_min if self.sim is not None else self.stage.feed_mm_min
+
+
+# -- campaign ------------------------------------------------------------------
+class Trajectory(_Strict):
+    name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
+    direction: Literal["x", "y", "z"] | Vec3 = Field(
+        description="a stage axis, or [dx, dy, dz] in stage coordinates (virtual)"
+    )
+    start_mm: Vec3 | None = Field(None, description="default: the previous trajectory's")
+    step_mm: float = Field(gt=0)
+    points: int = Field(ge=3, description="at least 3 to fit a line")
+
+    @field_validator("direction")
+    @classmethod
+    def _nonzero(cls, v: Any) -> Any:
+        if isinstance(v, tuple):
+            norm = math.sqrt(sum(c * c for c in v))
+            if not math.isfinite(norm) or norm < 1e-12:
+                raise ValueError("direction must be a non-zero vector")
+        return v
+
+    @property
+    def unit_direction(self) -> Vec3:
+        if isinstance(self.direction, str):
+            return AXIS_DIRECTIONS[self.direction]
+        norm = math.sqrt(sum(c * c for c in self.direction))
+        return tuple(c / norm for c in self.direction)  # type: ignore[return-value]
+
+
+class AcquisitionConfig(_Strict):
+    settle_s: float = Field(0.2, ge=0)
+    samples_per_point: int = Field(8, ge=1, le=10000)
+    approach_mm: float = Field(0.05, ge=0, description="backlash approach distance")
+    position_tolerance_mm: float = Field(0.001, gt=0)
+    max_corrections: int = Field(5, ge=0, description="closed-loop correction moves per point")
+
+
+class OutputConfig(_Strict):
+    dir: str = "runs"
+
+
+class CampaignConfig(_Strict):
+    name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
+    bench: str | BenchConfig | None = None
+    trajectories: list[Trajectory] = Field(min_length=2)
+    acquisition: AcquisitionConfig = Field(default_factory=AcquisitionConfig)
+    analysis: AnalysisConfig = Field(default_factory=AnalysisConfig)
+    output: OutputConfig = Field(default_factory=OutputConfig)
+
+    @model_validator(mode="after")
+    def _trajectories(self) -> CampaignConfig:
+        if self.trajectories[0].start_mm is None:
+            raise ValueError("trajectories[0].start_mm is required on the first trajectory")
+        names = [t.name for t in self.trajectories]
+        dupes = sorted({n for n in names if names.count(n) > 1})
+        if dupes:
+            raise ValueError(f"trajectory names must be unique (repeated: {', '.join(dupes)})")
+        return self
+
+    def starts(self) -> list[Vec3]:
+        """Start point of each trajectory (inherited from the previous where omitted)."""
+        out: list[Vec3] = []
+        for t in self.trajectories:
+            out.append(t.start_mm if t.start_mm is not None else out[-1])
+        return out
+
+
+# -- study (orthod simulate) ---------------------------------------------------
+# The study models live in orthod.study; schema() imports them lazily.
+
+
+# -- loading -------------------------------------------------------------------
+def _line_map(node: yaml.Node, path: tuple = (), out: dict | None = None) -> dict:
+    """Field path → 1-based line of its key (or item) in the YAML text."""
+    out = {} if out is None else out
+    if isinstance(node, yaml.MappingNode):
+        for key, value in node.value:
+            p = (*path, key.value)
+            out[p] = key.start_mark.line + 1
+            _line_map(value, p, out)
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            p = (*path, i)
+            out[p] = item.start_mark.line + 1
+            _line_map(item, p, out)
+    return out
+
+
+def read_yaml(path: Path) -> tuple[Any, dict]:
+    """Parse a YAML file; returns (data, line map). Errors name the file and line."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(str(path), [("", None, "file not found")]) from None
+    except IsADirectoryError:
+        raise ConfigError(str(path), [("", None, "is a directory, not a file")]) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(str(path), [("", None, f"cannot read: {exc}")]) from None
+    try:
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        line = mark.line + 1 if mark is not None else None
+        reason = getattr(exc, "problem", None) or str(exc)
+        raise ConfigError(str(path), [("", line, f"YAML syntax error: {reason}")]) from None
+    return data, (_line_map(node) if node is not None else {})
+
+
+def format_loc(loc: tuple, data: Any) -> tuple[tuple, str]:
+    """Turn a pydantic error location into a data path, dropping union tags."""
+    path: list = []
+    cur = data
+    for i, part in enumerate(loc):
+        if isinstance(cur, dict):
+            if part in cur:
+                path.append(part)
+                cur = cur[part]
+                continue
+            nxt = loc[i + 1] if i + 1 < len(loc) else None
+            if nxt is not None and (nxt in cur or (isinstance(part, str) and "[" in part)):
+                continue  # a tagged-union or function-validator label, not a key
+            if isinstance(part, str) and ("-" in part or "[" in part) and nxt is not None:
+                continue
+            path.append(part)
+            cur = None
+        elif isinstance(cur, list) and isinstance(part, int) and part < len(cur):
+            path.append(part)
+            cur = cur[part]
+        elif isinstance(part, str) and part.startswith(("function-", "tagged-union")):
+            continue
+        elif isinstance(cur, list | tuple) and isinstance(part, int):
+            path.append(part)
+            cur = None
+        else:
+            if cur is None and isinstance(part, str) and ("-" in part or "[" in part):
+                continue
+            path.append(part)
+            cur = None
+    text = ""
+    for part in path:
+        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
+    return tuple(path), text
+
+
+def validation_problems(
+    exc: ValidationError, data: Any, lines: dict, prefix: tuple = ()
+) -> list[tuple[str, int | None, str]]:
+    problems = []
+    for err in exc.errors():
+        path, text = format_loc(tuple(err["loc"]), data)
+        line = None
+        for n in range(len(path), -1, -1):
+            line = lines.get((*prefix, *path[:n]))
+            if line:
+                break
+        reason = err["msg"]
+        if err["type"] == "extra_forbidden":
+            reason = "unknown key"
+        elif err["type"] == "union_tag_invalid":
+            ctx = err.get("ctx", {})
+            reason = f"unknown driver {ctx.get('tag')!r} (known: {ctx.get('expected_tags')})"
+        elif reason.startswith("Value error, "):
+            reason = reason[len("Value error, ") :]
+        full = ".".join(str(p) for p in prefix)
+        if full and text:
+            text = f"{full}.{text}"
+        elif full:
+            text = full
+        problems.append((text, line, reason))
+    return problems
+
+
+def _validate(model: type[BaseModel], data: Any, path: Path, lines: dict) -> Any:
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(str(path), [("", 1, "expected a mapping of keys at the top level")])
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(str(path), validation_problems(exc, data, lines)) from None
+
+
+def load_analysis(path: str | Path) -> AnalysisConfig:
+    p = Path(path)
+    data, lines = read_yaml(p)
+    return _validate(AnalysisConfig, data, p, lines)
+
+
+def load_bench(path: str | Path) -> BenchConfig:
+    p = Path(path)
+    data, lines = read_yaml(p)
+    return _validate(BenchConfig, data, p, lines)
+
+
+class LoadedCampaign(BaseModel):
+    """A campaign with its bench resolved, and where both came from."""
+
+    model_config = ConfigDict(arbitrary_types_allowed=True)
+    campaign: CampaignConfig
+    bench: BenchConfig | None
+    path: Path
+    bench_path: Path | None = None
+
+
+def load_campaign(path: str | Path, *, need_bench: bool = True) -> LoadedCampaign:
+    p = Path(path)
+    data, lines = read_yaml(p)
+    campaign = _validate(CampaignConfig, data, p, lines)
+    bench: BenchConfig | None = None
+    bench_path: Path | None = None
+    if isinstance(campaign.bench, BenchConfig):
+        bench = campaign.bench
+    elif isinstance(campaign.bench, str):
+        bench_path = (p.parent / campaign.bench).resolve()
+        if not bench_path.exists():
+            raise ConfigError(
+                str(p), [("bench", lines.get(("bench",)), f"bench file {bench_path} not found")]
+            )
+        bench = load_bench(bench_path)
+    elif need_bench:
+        raise ConfigError(str(p), [("bench", None, "required: a bench file path or mapping")])
+    return LoadedCampaign(campaign=campaign, bench=bench, path=p, bench_path=bench_path)
+
+
+def campaign_from_data(data: Any, source: str = "<request>") -> CampaignConfig:
+    """Validate a campaign given as data (the daemon's submissions)."""
+    return _validate(CampaignConfig, data, Path(source), {})
+
+
+def resolved_campaign_dict(loaded: LoadedCampaign) -> dict:
+    """The campaign as run, with its bench inlined (for the run directory)."""
+    data = loaded.campaign.model_dump(mode="json", exclude_none=True)
+    if loaded.bench is not None:
+        data["bench"] = loaded.bench.model_dump(mode="json", exclude_none=True, by_alias=True)
+    return data

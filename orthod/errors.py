@@ -1,0 +1,45 @@
+"""orthod's own error hierarchy; each carries the exit code of SPEC §4."""
+
+from __future__ import annotations
+
+
+class OrthodError(Exception):
+    exit_code = 1
+
+
+class UserInputError(OrthodError):
+    """Bad input: a config, a file, an argument. Exit 2."""
+
+    exit_code = 2
+
+
+class ConfigError(UserInputError):
+    """A config file is missing, unreadable or invalid.
+
+    ``problems`` is a list of (field path, line or None, reason).
+    """
+
+    def __init__(self, file: str, problems: list[tuple[str, int | None, str]]) -> None:
+        self.file = file
+        self.problems = problems
+        lines = []
+        for path, line, reason in problems:
+            where = f"{file}:{line}" if line else file
+            lines.append(f"{where}: {path}: {reason}" if path else f"{where}: {reason}")
+        super().__init__("\n".join(lines))
+
+
+class EstimationError(UserInputError):
+    """The data cannot give an answer (too few points, zero travel, parallel lines)."""
+
+
+class RunFailed(OrthodError):
+    """The run failed on hardware; data kept. Exit 1."""
+
+    exit_code = 1
+
+
+class Interrupted(OrthodError):
+    """Stopped by the user (Ctrl-C); stage stopped, data kept. Exit 130."""
+
+    exit_code = 130

@@ -1,0 +1,63 @@
+"""Included angles between fitted lines and the orthogonality verdict.
+
+Angles in degrees; deviation = angle − 90° (positive: obtuse). The verdict
+follows the paper's Table 1 with the uncertainty folded in (ISO 14253-1):
+orthogonal when |dev| + U ≤ T, non-orthogonal when |dev| − U > T, else
+undecided.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+URAD_PER_DEG = math.pi / 180 * 1e6
+ARCSEC_PER_DEG = 3600.0
+
+
+def included_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle between two oriented directions, in (0°, 180°): atan2(|a×b|, a·b)."""
+    return math.degrees(math.atan2(float(np.linalg.norm(np.cross(a, b))), float(np.dot(a, b))))
+
+
+def pairs(names: list[str]) -> list[tuple[int, int, str]]:
+    """Every pair in campaign order: x, y, z → xy, xz, yz."""
+    return [
+        (i, j, names[i] + names[j]) for i in range(len(names)) for j in range(i + 1, len(names))
+    ]
+
+
+def verdict(deviation_deg: float, expanded_u_deg: float, threshold_deg: float) -> str:
+    dev = abs(deviation_deg)
+    if dev + expanded_u_deg <= threshold_deg:
+        return "orthogonal"
+    if dev - expanded_u_deg > threshold_deg:
+        return "non-orthogonal"
+    return "undecided"
+
+
+def overall_verdict(verdicts: list[str]) -> str:
+    """Orthogonal when every pair is; non-orthogonal when any pair is."""
+    if any(v == "non-orthogonal" for v in verdicts):
+        return "non-orthogonal"
+    if all(v == "orthogonal" for v in verdicts):
+        return "orthogonal"
+    return "undecided"
+
+
+def angle_record(
+    angle_deg: float, u_deg: float, k: float, threshold_deg: float
+) -> dict[str, float | str]:
+    dev = angle_deg - 90.0
+    big_u = k * u_deg
+    return {
+        "angle_deg": angle_deg,
+        "deviation_deg": dev,
+        "deviation_urad": dev * URAD_PER_DEG,
+        "deviation_arcsec": dev * ARCSEC_PER_DEG,
+        "u_deg": u_deg,
+        "U_deg": big_u,
+        "k": int(k) if float(k).is_integer() else k,
+        "verdict": verdict(dev, big_u, threshold_deg),
+    }

@@ -1,0 +1,242 @@
+"""The physical model of a simulated bench.
+
+One model drives every simulated device, in-process or on the wire, so that
+what a sensor reads follows from where the stage really is.
+
+World frame Q-UVW, lengths in mm. The stage's three axes are unit vectors
+(columns of ``axes``) with the configured true included angles; moving the
+stage to axis coordinates ``q`` displaces the gauge block by
+``axes·(q − zero) + straightness(q)``. Each sensor is a ray (mount point,
+beam direction); it reads ``d_ref − t`` where ``t`` is the distance along the
+beam to its face (ray–plane intersection, paper eqs. 15–16), so a reading
+grows as the face comes nearer, and 0 is mid-range. Readings pass through
+the HG-C's analog output and a 16-bit ADC exactly as on the bench.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+
+from drivers.analog import (
+    ALARM_V,
+    FULL_SCALE_V,
+    HGC_MODELS,
+    at_code_limit,
+    preset_scale,
+    raw_to_volts,
+    volts_to_raw,
+)
+from drivers.base import AXES, SENSOR_NAMES, Clock
+from drivers.errors import SensorOutOfRange
+from sim_backends.config import SimConfig
+
+
+def rotation_matrix(theta_deg: tuple[float, float, float]) -> np.ndarray:
+    """R = Rw(θw)·Rv(θv)·Ru(θu): active right-handed rotations about U, V, W."""
+    tu, tv, tw = (math.radians(t) for t in theta_deg)
+    ru = np.array([[1, 0, 0], [0, math.cos(tu), -math.sin(tu)], [0, math.sin(tu), math.cos(tu)]])
+    rv = np.array([[math.cos(tv), 0, math.sin(tv)], [0, 1, 0], [-math.sin(tv), 0, math.cos(tv)]])
+    rw = np.array([[math.cos(tw), -math.sin(tw), 0], [math.sin(tw), math.cos(tw), 0], [0, 0, 1]])
+    return rw @ rv @ ru
+
+
+def axes_from_angles(xy_deg: float, xz_deg: float, yz_deg: float) -> np.ndarray:
+    """Unit axis vectors as columns: X along U, Y in the UV plane (+V side), Z on +W."""
+    cxy, cxz, cyz = (math.cos(math.radians(a)) for a in (xy_deg, xz_deg, yz_deg))
+    sxy = math.sin(math.radians(xy_deg))
+    zy = (cyz - cxy * cxz) / sxy
+    zz = math.sqrt(max(1.0 - cxz**2 - zy**2, 0.0))
+    return np.array([[1.0, cxy, cxz], [0.0, sxy, zy], [0.0, 0.0, zz]])
+
+
+def _tilt(nominal: np.ndarray, tilt_deg: tuple[float, float]) -> np.ndarray:
+    """Tilt a unit vector by two small angles about two axes perpendicular to it."""
+    helper = np.array([0.0, 0.0, 1.0]) if abs(nominal[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    p1 = np.cross(nominal, helper)
+    p1 /= np.linalg.norm(p1)
+    p2 = np.cross(nominal, p1)
+    t1, t2 = (math.radians(t) for t in tilt_deg)
+    v = nominal + math.tan(t1) * p1 + math.tan(t2) * p2
+    return v / np.linalg.norm(v)
+
+
+class BenchModel:
+    """State and physics of one simulated bench. Thread-safe."""
+
+    def __init__(self, cfg: SimConfig, clock: Clock | None = None) -> None:
+        self.cfg = cfg
+        self.clock = clock or Clock()
+        self.rng = np.random.default_rng(cfg.seed)
+        self._lock = threading.RLock()
+        st = cfg.stage
+        a = st.angles_deg
+        self.axes = rotation_matrix(st.rotation_deg) @ axes_from_angles(a.xy, a.xz, a.yz)
+        self.travel = {ax: tuple(st.travel_mm[ax]) for ax in AXES}
+        gb = cfg.gauge_block
+        self.zero = np.array(
+            gb.zero_at_mm
+            if gb.zero_at_mm is not None
+            else [0.5 * (self.travel[ax][0] + self.travel[ax][1]) for ax in AXES]
+        )
+        # Smooth straightness: two perpendicular sinusoids per axis, seeded phases.
+        self._straight = []
+        for j in range(3):
+            axis = self.axes[:, j]
+            helper = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([1.0, 0, 0])
+            p1 = np.cross(axis, helper)
+            p1 /= np.linalg.norm(p1)
+            p2 = np.cross(axis, p1)
+            phases = self.rng.uniform(0, 2 * math.pi, size=2)
+            self._straight.append((p1, p2, phases))
+        # Gauge block: faces A (+U), B (+V), C (+W) of a box centred on the block origin.
+        self.block_rotation = rotation_matrix(gb.rotation_deg)
+        half = 0.5 * np.asarray(gb.size_mm, dtype=float)
+        self.half_size = half
+        normals = np.eye(3)
+        if gb.face_squareness_deg:
+            normals[:, 2] = _tilt(normals[:, 2], (gb.face_squareness_deg, 0.0))
+        self.face_normals = self.block_rotation @ normals  # outward, columns A, B, C
+        self.face_offsets = half  # face i is at distance half[i] from the centre along normal i
+        centre_d, half_range, _ = HGC_MODELS[cfg.sensors.model]
+        self.d_ref = centre_d
+        self.half_range = half_range
+        self.scale = preset_scale(cfg.sensors.model)
+        # Sensor rays: each beam passes through its face's centre at the zero position.
+        self.beams = np.zeros((3, 3))
+        self.mounts = np.zeros((3, 3))
+        for i, name in enumerate(SENSOR_NAMES):
+            tilt = cfg.sensors.tilt_deg.get(name, (0.0, 0.0))
+            beam = -_tilt(np.eye(3)[:, i], tilt)
+            face_centre0 = self.face_normals[:, i] * half[i]
+            self.beams[i] = beam
+            self.mounts[i] = face_centre0 - self.d_ref * beam
+        self.actual = np.array(st.home_mm, dtype=float)  # true axis coordinates
+        self.commanded = self.actual.copy()
+        self._last_dir = np.zeros(3)
+        self._move_end_t = -1e9
+        self.moves = 0
+        self.reads = 0
+
+    # -- stage ---------------------------------------------------------------
+    def move(self, target: tuple[float, float, float]) -> float:
+        """Move the axes to ``target``; returns the motion time in s.
+
+        The carriage follows the command through a backlash dead band and
+        lands with a small positioning scatter, as an open-loop ball screw does.
+        """
+        st = self.cfg.stage
+        with self._lock:
+            tgt = np.asarray(target, dtype=float)
+            dist = float(np.linalg.norm(tgt - self.commanded))
+            delta = tgt - self.commanded
+            direction = np.sign(delta)
+            lag = np.where(direction != 0, direction, self._last_dir) * (st.backlash_mm / 2)
+            self._last_dir = np.where(direction != 0, direction, self._last_dir)
+            scatter = self.rng.normal(0.0, st.positioning_sd_mm, size=3) if dist > 0 else 0.0
+            self.actual = tgt - lag + scatter
+            self.commanded = tgt
+            self.moves += 1
+            duration = dist / (st.feed_mm_min / 60.0)
+            self._move_end_t = self.clock.now() + duration
+            return duration
+
+    def stop(self) -> None:
+        """Motion in the model is instantaneous per move: nothing left to stop."""
+
+    def block_displacement(self, q: np.ndarray | None = None) -> np.ndarray:
+        """World displacement of the block centre for axis coordinates q."""
+        q = self.actual if q is None else q
+        d = self.axes @ (q - self.zero)
+        amp = self.cfg.stage.straightness_um * 1e-3
+        if amp:
+            period = self.cfg.stage.straightness_period_mm
+            for j, (p1, p2, ph) in enumerate(self._straight):
+                s = q[j]
+                d = d + amp * (
+                    math.sin(2 * math.pi * s / period + ph[0]) * p1
+                    + math.sin(2 * math.pi * s / (0.6 * period) + ph[1]) * p2
+                )
+        return d
+
+    # -- sensors -------------------------------------------------------------
+    def true_readings_mm(self) -> np.ndarray:
+        """Noise-free readings of A, B, C (mm, + nearer); NaN where the beam misses."""
+        with self._lock:
+            centre = self.block_displacement()
+        out = np.full(3, np.nan)
+        for i in range(3):
+            n = self.face_normals[:, i]
+            point = centre + n * self.face_offsets[i]
+            b = self.beams[i]
+            denom = float(b @ n)
+            if denom >= -1e-12:
+                continue
+            t = float((point - self.mounts[i]) @ n) / denom
+            hit = self.mounts[i] + t * b
+            # the spot must land on the face (two in-plane extents of the box)
+            local = self.block_rotation.T @ (hit - centre)
+            others = [k for k in range(3) if k != i]
+            if any(abs(local[k]) > self.half_size[k] for k in others):
+                continue
+            out[i] = self.d_ref - t
+        return out
+
+    def read_raw(self) -> list[int]:
+        """One read of the three channels as 16-bit ADC codes (what the module holds)."""
+        cfg = self.cfg.sensors
+        with self._lock:
+            true = self.true_readings_mm()
+            self.reads += 1
+            reads = self.reads
+            sd = cfg.noise_sd_mm
+            since = self.clock.now() - self._move_end_t
+            settle = self.cfg.stage.settle_s
+            if settle > 0 and since < settle:
+                # residual vibration after a move, dying out over settle_s
+                sd = math.hypot(sd, 5 * max(sd, 0.001) * math.exp(-3 * max(since, 0) / settle))
+            noisy = true + self.rng.normal(0.0, sd, size=3)
+            faults = self.cfg.faults
+            if faults.sensor_glitch_probability:
+                hit = self.rng.random(3) < faults.sensor_glitch_probability
+                noisy = noisy + hit * faults.sensor_glitch_mm
+        forced_alarm = (
+            faults.sensor_out_of_range_after_reads is not None
+            and reads > faults.sensor_out_of_range_after_reads
+        )
+        raws = []
+        for value in noisy:
+            if forced_alarm or not np.isfinite(value) or abs(value) > self.half_range:
+                volts = ALARM_V
+            else:
+                volts = self.scale.volts(float(value))
+            raws.append(volts_to_raw(volts, cfg.encoding, cfg.input_range_v))
+        return raws
+
+    def raw_to_mm(self, raws: list[int]) -> dict[str, float]:
+        """The HG-C path back to mm; out-of-range channels raise, never a number."""
+        cfg = self.cfg.sensors
+        out = {}
+        for name, raw in zip(SENSOR_NAMES, raws, strict=True):
+            volts = raw_to_volts(raw, cfg.encoding, cfg.input_range_v)
+            if volts >= FULL_SCALE_V or at_code_limit(raw, cfg.encoding):
+                raise SensorOutOfRange(
+                    f"sensor {name} out of range ({volts:.3f} V)", sensor=name, device="sim-sensors"
+                )
+            out[name] = self.scale.mm(volts)
+        return out
+
+    @property
+    def sensor_resolution_mm(self) -> float:
+        from drivers.analog import volts_step
+
+        cfg = self.cfg.sensors
+        return volts_step(cfg.encoding, cfg.input_range_v) * self.scale.mm_per_volt
+
+    # -- encoders ------------------------------------------------------------
+    def read_encoders_mm(self) -> np.ndarray:
+        res = self.cfg.encoders.resolution_mm
+        with self._lock:
+            return np.round(self.actual / res) * res

@@ -1,0 +1,142 @@
+"""The ``sim:`` mapping of a bench file: the physical truth of a simulated bench.
+
+Frames: the world frame is Q-UVW, the sensors' nominal frame (sensor A looks
+along −U at the block's +U face, B along −V, C along −W). Stage axes are given
+by their true included angles; the X axis lies along U, Y in the UV plane,
+before the optional whole-stage rotation ``rotation_deg``.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from drivers.analog import HGC_MODELS
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+Range = tuple[float, float]
+
+
+class SimAngles(_Strict):
+    xy: float = Field(90.0, gt=0, lt=180, description="true included angle X–Y, deg")
+    xz: float = Field(90.0, gt=0, lt=180, description="true included angle X–Z, deg")
+    yz: float = Field(90.0, gt=0, lt=180, description="true included angle Y–Z, deg")
+
+
+class SimStage(_Strict):
+    angles_deg: SimAngles = Field(default_factory=SimAngles)
+    travel_mm: dict[Literal["x", "y", "z"], Range] = Field(
+        default_factory=lambda: {"x": (0.0, 50.0), "y": (0.0, 50.0), "z": (0.0, 50.0)}
+    )
+    feed_mm_min: float = Field(300.0, gt=0)
+    rotation_deg: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0), description="rotation of the whole stage in Q-UVW (about U, V, W), deg"
+    )
+    straightness_um: float = Field(
+        0.5, ge=0, description="amplitude of each axis's smooth straightness error, µm"
+    )
+    straightness_period_mm: float = Field(40.0, gt=0)
+    positioning_sd_mm: float = Field(
+        0.0005, ge=0, description="open-loop positioning scatter per move (ball screw, steps)"
+    )
+    backlash_mm: float = Field(0.002, ge=0, description="reversal lost motion per axis")
+    settle_s: float = Field(0.05, ge=0, description="time for vibration to die out after a move")
+    home_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @field_validator("travel_mm")
+    @classmethod
+    def _travel(cls, v: dict[str, Range]) -> dict[str, Range]:
+        missing = {"x", "y", "z"} - set(v)
+        if missing:
+            raise ValueError(f"travel_mm needs x, y and z (missing {sorted(missing)})")
+        for axis, (lo, hi) in v.items():
+            if not lo < hi:
+                raise ValueError(f"travel_mm.{axis}: lower limit must be below upper")
+        return v
+
+
+class SimSensors(_Strict):
+    model: str = "HG-C1050"
+    noise_sd_mm: float = Field(0.01, ge=0, description="repeatability (1 σ) of one read")
+    tilt_deg: dict[Literal["a", "b", "c"], tuple[float, float]] = Field(
+        default_factory=dict,
+        description="beam tilt of each sensor from its face's normal, two angles in deg",
+    )
+    encoding: Literal["offset-binary", "twos-complement"] = "offset-binary"
+    input_range_v: Range = (-5.0, 5.0)
+    read_time_s: float = Field(0.002, ge=0, description="time one read of all three takes")
+
+    @field_validator("model")
+    @classmethod
+    def _model(cls, v: str) -> str:
+        if v not in HGC_MODELS:
+            raise ValueError(f"unknown sensor model {v!r}; known: {', '.join(HGC_MODELS)}")
+        return v
+
+
+class SimEncoders(_Strict):
+    enabled: bool = True
+    resolution_mm: float = Field(0.0001, gt=0)
+
+
+class SimGaugeBlock(_Strict):
+    size_mm: tuple[float, float, float] = Field((30.0, 30.0, 30.0))
+    rotation_deg: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0), description="θu, θv, θw of the block on the stage, deg"
+    )
+    face_squareness_deg: float = Field(
+        0.0, description="error of the C face's normal from square to A and B (artifact)"
+    )
+    zero_at_mm: tuple[float, float, float] | None = Field(
+        None,
+        description="stage position at which every sensor reads mid-range "
+        "(default: the centre of travel)",
+    )
+
+    @field_validator("size_mm")
+    @classmethod
+    def _size(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if min(v) <= 0:
+            raise ValueError("every side must be positive")
+        return v
+
+
+class SimFaults(_Strict):
+    """In-process fault injection (the wire simulators have their own)."""
+
+    sensor_out_of_range_after_reads: int | None = Field(
+        None, ge=0, description="every read after this many reads raises out-of-range"
+    )
+    sensor_glitch_probability: float = Field(
+        0.0, ge=0, le=1, description="chance that one read of one sensor is a gross error"
+    )
+    sensor_glitch_mm: float = 0.1
+
+
+class SimConfig(_Strict):
+    seed: int = 0
+    time_scale: float = Field(0.0, ge=0, description="0: virtual clock; 1: real time")
+    stage: SimStage = Field(default_factory=SimStage)
+    sensors: SimSensors = Field(default_factory=SimSensors)
+    encoders: SimEncoders = Field(default_factory=SimEncoders)
+    gauge_block: SimGaugeBlock = Field(default_factory=SimGaugeBlock)
+    faults: SimFaults = Field(default_factory=SimFaults)
+
+    @model_validator(mode="after")
+    def _angles_realisable(self) -> SimConfig:
+        import math
+
+        a = self.stage.angles_deg
+        cxy, cxz, cyz = (math.cos(math.radians(t)) for t in (a.xy, a.xz, a.yz))
+        # Gram determinant of the three unit axes must be positive
+        det = 1 - cxy**2 - cxz**2 - cyz**2 + 2 * cxy * cxz * cyz
+        if det <= 1e-12:
+            raise ValueError(
+                "stage.angles_deg: these three angles cannot be realised by three axes"
+            )
+        return self

@@ -1,0 +1,100 @@
+"""In-process simulated devices on the physical model.
+
+They implement the interfaces of :mod:`drivers.base` and behave like the
+hardware: moves take time (on a virtual clock when ``time_scale`` is 0),
+targets outside travel are refused, sensors go out of range, readings are
+quantised.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from drivers.base import AXES, Bench, Clock, DisplacementSensors, LinearEncoders, Stage, Vec3
+from sim_backends.bench import BenchModel
+from sim_backends.config import SimConfig
+
+
+class SimClock(Clock):
+    """Virtual time: ``sleep`` advances it; with time_scale > 0 it also really sleeps."""
+
+    def __init__(self, time_scale: float = 0.0) -> None:
+        self.time_scale = time_scale
+        self._t = 0.0
+        self._lock = threading.Lock()
+
+    def now(self) -> float:
+        return self._t
+
+    def sleep(self, seconds: float) -> None:
+        if seconds <= 0:
+            return
+        if self.time_scale > 0:
+            time.sleep(seconds * self.time_scale)
+        with self._lock:
+            self._t += seconds
+
+
+class SimSensors(DisplacementSensors):
+    def __init__(self, model: BenchModel, clock: Clock) -> None:
+        self.model = model
+        self.clock = clock
+
+    def read(self) -> dict[str, float]:
+        self.clock.sleep(self.model.cfg.sensors.read_time_s)
+        return self.model.raw_to_mm(self.model.read_raw())
+
+
+class SimEncoders(LinearEncoders):
+    def __init__(self, model: BenchModel) -> None:
+        self.model = model
+
+    def read(self) -> dict[str, float]:
+        return dict(zip(AXES, (float(v) for v in self.model.read_encoders_mm()), strict=True))
+
+
+class SimStage(Stage):
+    name = "sim-stage"
+
+    def __init__(self, model: BenchModel, clock: Clock) -> None:
+        self.model = model
+        self.clock = clock
+        self.travel_mm = model.travel
+        self.feed_mm_min = model.cfg.stage.feed_mm_min
+        self.stopped = 0  # how many times stop() was called (tests and events read it)
+
+    def connect(self) -> None:
+        pass
+
+    def home(self) -> None:
+        self.move_to(tuple(self.model.cfg.stage.home_mm))
+
+    def move_to(self, target: Vec3) -> None:
+        self.check_target(target)
+        duration = self.model.move(tuple(float(t) for t in target))
+        self.clock.sleep(duration)
+
+    def position(self) -> Vec3:
+        c = self.model.commanded
+        return (float(c[0]), float(c[1]), float(c[2]))
+
+    def stop(self) -> None:
+        self.stopped += 1
+        self.model.stop()
+
+
+def build_sim_bench(name: str, cfg: SimConfig) -> Bench:
+    """A whole simulated bench (sensors, encoders, stage) on one physical model."""
+    clock = SimClock(cfg.time_scale)
+    model = BenchModel(cfg, clock)
+    bench = Bench(
+        name=name,
+        sensors=SimSensors(model, clock),
+        encoders=SimEncoders(model) if cfg.encoders.enabled else None,
+        stage=SimStage(model, clock),
+        clock=clock,
+        sensor_resolution_mm=model.sensor_resolution_mm,
+        sim_model=model,
+    )
+    return bench
