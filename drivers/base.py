@@ -9,6 +9,7 @@ made-up value.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
@@ -128,10 +129,8 @@ class Bench:
                 except Exception:  # closing must never mask the error that got us here
                     pass
         for closer in self.closers:
-            try:
+            with contextlib.suppress(Exception):
                 closer()
-            except Exception:
-                pass
 
     def __enter__(self) -> Bench:
         return self

@@ -240,3 +240,17 @@ class BenchModel:
         res = self.cfg.encoders.resolution_mm
         with self._lock:
             return np.round(self.actual / res) * res
+
+
+def predict_readings_mm(model: BenchModel, q: np.ndarray) -> np.ndarray:
+    """Noise-free readings the model would give with the axes at ``q`` (no state change).
+
+    NaN where a beam would miss its face; the caller compares with the range.
+    """
+    with model._lock:
+        saved = model.actual
+        try:
+            model.actual = np.asarray(q, dtype=float)
+            return model.true_readings_mm()
+        finally:
+            model.actual = saved

@@ -114,7 +114,7 @@ def fit_with_rejection(
     line = best_fit(pts, trav, name)
     if method == "none":
         return LineFit(line=line, used=used)
-    budget = min(int(math.floor(max_fraction * n + 1e-9)), n - MIN_POINTS)
+    budget = min(math.floor(max_fraction * n + 1e-9), n - MIN_POINTS)
     removed: list[int] = []
     thr: float | None = None
     s: float | None = None

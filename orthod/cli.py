@@ -1,0 +1,297 @@
+"""The ``orthod`` command line (SPEC §4).
+
+Exit codes: 0 success; 1 the run failed on hardware (data kept); 2 bad
+input; 130 interrupted. With ``--json`` only JSON goes to stdout; logs,
+progress and messages go to stderr.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from orthod.errors import OrthodError, UserInputError
+
+app = typer.Typer(
+    name="orthod",
+    help="Orthogonality and straightness of three-axis stage trajectories.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def err(msg: str) -> None:
+    typer.echo(msg, err=True)
+
+
+# -- output helpers ------------------------------------------------------------
+def format_summary(results: dict) -> str:
+    """The table `orthod run` prints: angles, deviations, U, verdicts."""
+    rows = [
+        f"{'pair':<6}{'angle / deg':>14}{'dev / deg':>12}{'dev / µrad':>12}"
+        f"{'dev / arcsec':>14}{'U / deg':>10}  verdict"
+    ]
+    for pair, a in results["angles"].items():
+        rows.append(
+            f"{pair:<6}{a['angle_deg']:>14.5f}{a['deviation_deg']:>+12.5f}"
+            f"{a['deviation_urad']:>+12.1f}{a['deviation_arcsec']:>+14.2f}"
+            f"{a['U_deg']:>10.5f}  {a['verdict']}"
+        )
+    rows.append(
+        f"threshold T = {results['threshold_deg']:g}°; deviation = angle − 90° "
+        f"(positive: obtuse); U = expanded uncertainty (k = "
+        f"{next(iter(results['angles'].values()))['k']})"
+    )
+    rows.append(
+        f"stage: {results.get('verdict', 'orthogonal' if results['orthogonal'] else 'non-orthogonal')}"
+    )
+    lines = results["lines"]
+    rows.append("")
+    rows.append(f"{'line':<6}{'used/points':>12}{'rms / µm':>10}{'rejected':>10}")
+    for name, ln in lines.items():
+        rows.append(
+            f"{name:<6}{str(ln['used']) + '/' + str(ln['points']):>12}"
+            f"{ln['rms_residual_mm'] * 1000:>10.2f}{len(ln['rejected']):>10}"
+        )
+    return "\n".join(rows)
+
+
+class ProgressBar:
+    """Points done, current trajectory and time left, on stderr."""
+
+    def __init__(self) -> None:
+        self.tty = sys.stderr.isatty()
+        self._last_pct = -1
+
+    def __call__(self, p) -> None:  # p: orthod.sequencer.Progress
+        pct = int(100 * p.done / max(p.total, 1))
+        eta = int(p.eta_s)
+        text = (
+            f"[{'#' * (pct // 4):<25}] {p.done}/{p.total} points  trajectory {p.trajectory}  "
+            f"{eta // 60}:{eta % 60:02d} left"
+        )
+        if self.tty:
+            sys.stderr.write("\r" + text)
+            if p.done == p.total:
+                sys.stderr.write("\n")
+            sys.stderr.flush()
+        elif pct // 10 != self._last_pct // 10 or p.done == p.total:
+            sys.stderr.write(text + "\n")
+            sys.stderr.flush()
+        self._last_pct = pct
+
+
+# -- commands -------------------------------------------------------------------
+@app.command()
+def run(
+    campaign: Annotated[Path, typer.Argument(help="campaign YAML file")],
+    resume: Annotated[
+        Path | None, typer.Option("--resume", help="complete an interrupted run directory")
+    ] = None,
+    wire_log: Annotated[
+        Path | None, typer.Option("--wire-log", help="record every bus frame in hex")
+    ] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="print results.json")] = False,
+) -> None:
+    """Run a campaign on the bench it names and write a run directory."""
+    from orthod.config import load_campaign
+    from orthod.runner import execute
+    from orthod.sequencer import RunControl
+
+    loaded = load_campaign(campaign)
+    control = RunControl()
+
+    def on_sigint(signum, frame):
+        control.abort("interrupted (Ctrl-C)")
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    prev_term = signal.signal(signal.SIGTERM, on_sigint)
+    try:
+        outcome = execute(
+            loaded,
+            resume_dir=resume,
+            control=control,
+            progress=ProgressBar(),
+            wire_log=str(wire_log) if wire_log else None,
+        )
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        signal.signal(signal.SIGTERM, prev_term)
+    err(f"run directory: {outcome.run_dir}")
+    if outcome.status == "completed":
+        if json_out:
+            from orthod.store import dumps_json
+
+            typer.echo(dumps_json(outcome.results))
+        else:
+            typer.echo(format_summary(outcome.results))
+        try:
+            from orthod import report
+
+            report.build_report(outcome.run_dir)
+        except Exception as exc:  # the data and results are safe; say so
+            err(f"warning: report not built: {exc}")
+        return
+    if outcome.status == "interrupted":
+        err(
+            f"interrupted: stage stopped; completed points are in {outcome.run_dir / 'samples.csv'}"
+        )
+        err(f"continue with: orthod run {campaign} --resume {outcome.run_dir}")
+        raise typer.Exit(130)
+    err(f"run {outcome.status}: {outcome.reason}")
+    err(f"completed points are kept in {outcome.run_dir / 'samples.csv'}")
+    raise typer.Exit(1)
+
+
+@app.command()
+def analyze(
+    paths: Annotated[list[Path], typer.Argument(help="run directories or samples.csv files")],
+    analysis: Annotated[
+        Path | None, typer.Option("--analysis", help="analysis YAML overriding the run's")
+    ] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="one results document per line")] = False,
+) -> None:
+    """Re-analyse recorded runs."""
+    from orthod.config import load_analysis
+    from orthod.runner import analyze_run_dir, analyze_samples_file
+    from orthod.store import dumps_json
+
+    cfg = load_analysis(analysis) if analysis else None
+    for path in paths:
+        if path.is_dir():
+            results = analyze_run_dir(path, cfg)
+        elif path.exists():
+            results = analyze_samples_file(path, cfg)
+        else:
+            raise UserInputError(f"{path}: no such run directory or samples.csv")
+        if json_out:
+            typer.echo(dumps_json(results))
+        else:
+            typer.echo(f"== {path}")
+            typer.echo(format_summary(results))
+
+
+@app.command()
+def check(campaign: Annotated[Path, typer.Argument(help="campaign YAML file")]) -> None:
+    """Validate a campaign and its bench and predict every point; moves nothing."""
+    from orthod.config import load_campaign
+    from orthod.plan import check_campaign
+
+    loaded = load_campaign(campaign)
+    plan = check_campaign(loaded.campaign, loaded.bench)
+    typer.echo(f"campaign {loaded.campaign.name!r} on bench {loaded.bench.name!r}")
+    for t in plan.trajectories:
+        first, last = t.points[0].target, t.points[-1].target
+        appr = f", approach from {_fmt(t.approach.target)}" if t.approach else ""
+        typer.echo(f"  {t.name}: {len(t.points)} points from {_fmt(first)} to {_fmt(last)}{appr}")
+    d = int(plan.duration_s)
+    typer.echo(f"  {plan.total_points} points, about {d // 3600}:{d % 3600 // 60:02d}:{d % 60:02d}")
+    for note in plan.notes:
+        typer.echo(f"  note: {note}")
+    if plan.problems:
+        raise UserInputError(
+            f"{campaign}: {len(plan.problems)} point(s) out of range:\n  "
+            + "\n  ".join(plan.problems)
+        )
+    typer.echo("  every point is within travel and sensor range")
+
+
+def _fmt(v) -> str:
+    return "(" + ", ".join(f"{c:.3f}" for c in v) + ")"
+
+
+@app.command()
+def schema(
+    kind: Annotated[str, typer.Argument(help="campaign | bench | study | analysis")],
+) -> None:
+    """Print the JSON Schema of a file type."""
+    from orthod import config
+
+    models = {
+        "campaign": lambda: config.CampaignConfig,
+        "bench": lambda: config.BenchConfig,
+        "analysis": lambda: config.AnalysisConfig,
+        "study": _study_model,
+    }
+    if kind not in models:
+        raise UserInputError(f"schema: unknown kind {kind!r} (one of {', '.join(models)})")
+    typer.echo(json.dumps(models[kind]().model_json_schema(by_alias=True), indent=2))
+
+
+def _study_model():
+    from orthod.study import StudyFile
+
+    return StudyFile
+
+
+@app.command()
+def report(run_dir: Annotated[Path, typer.Argument(help="run directory")]) -> None:
+    """(Re)build a run's report.html and figures."""
+    from orthod import report as report_mod
+
+    path = report_mod.build_report(run_dir)
+    typer.echo(str(path))
+
+
+# Sub-commands that live in their own modules.
+def _register() -> None:
+    import importlib
+
+    for module, attr, name, kind in (
+        ("orthod.cli_devices", "devices_app", "devices", "group"),
+        ("orthod.cli_simulate", "simulate", "simulate", "command"),
+        ("orthod.cli_simbench", "simbench", "simbench", "command"),
+        ("orthod.daemon.cli", "serve", "serve", "command"),
+        ("orthod.daemon.cli", "submit", "submit", "command"),
+        ("orthod.daemon.cli", "status", "status", "command"),
+        ("orthod.daemon.cli", "abort", "abort", "command"),
+    ):
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as exc:
+            if exc.name == module or module.startswith(str(exc.name)):
+                continue  # that part of orthod is not installed in this build
+            raise
+        obj = getattr(mod, attr)
+        if kind == "group":
+            app.add_typer(obj, name=name)
+        else:
+            app.command(name)(obj)
+
+
+_register()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: maps every error to its exit code, never a traceback for bad input."""
+    try:
+        rv = app(args=argv, standalone_mode=False)
+    except OrthodError as exc:
+        err(f"error: {exc}")
+        return exc.exit_code
+    except KeyboardInterrupt:
+        err("interrupted")
+        return 130
+    except Exception as exc:
+        # Typer vendors click: match its exceptions by what they can do, not by class.
+        kind = type(exc).__name__
+        if kind == "Abort":
+            err("interrupted")
+            return 130
+        if kind == "Exit":
+            return int(getattr(exc, "exit_code", 0))
+        if hasattr(exc, "show") and hasattr(exc, "exit_code"):
+            exc.show()
+            return 2
+        raise
+    return rv if isinstance(rv, int) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,165 @@
+"""A campaign as data: every point it will visit, checked before anything moves.
+
+The plan lists, per trajectory, its approach point (``approach_mm`` behind
+the first point along the travel, to take up backlash) and its N points
+(start + k·step·direction, stage coordinates, mm). ``check`` tests each
+against the stage travel and the sensors' predicted ranges; a campaign with
+any problem moves nothing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from orthod.config import BenchConfig, CampaignConfig
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class PlannedPoint:
+    trajectory: str
+    index: int  # 0 … N−1; -1 for the approach point
+    target: Vec3
+
+    @property
+    def label(self) -> str:
+        what = "approach point" if self.index < 0 else f"point {self.index}"
+        return (
+            f"trajectory {self.trajectory!r} {what} ({', '.join(f'{v:.4f}' for v in self.target)})"
+        )
+
+
+@dataclass(frozen=True)
+class PlannedTrajectory:
+    name: str
+    direction: Vec3  # unit, stage coordinates
+    approach: PlannedPoint | None
+    points: list[PlannedPoint]
+
+
+@dataclass
+class Plan:
+    trajectories: list[PlannedTrajectory]
+    problems: list[str] = field(default_factory=list)
+    duration_s: float = 0.0
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def total_points(self) -> int:
+        return sum(len(t.points) for t in self.trajectories)
+
+    def all_targets(self) -> list[PlannedPoint]:
+        out = []
+        for t in self.trajectories:
+            if t.approach is not None:
+                out.append(t.approach)
+            out.extend(t.points)
+        return out
+
+
+def approach_point(name: str, target: Vec3, direction: Vec3, approach_mm: float) -> PlannedPoint:
+    start = np.asarray(target) - approach_mm * np.asarray(direction)
+    return PlannedPoint(name, -1, tuple(float(v) for v in start))  # type: ignore[arg-type]
+
+
+def build_plan(campaign: CampaignConfig) -> Plan:
+    trajs = []
+    approach = campaign.acquisition.approach_mm
+    for traj, start in zip(campaign.trajectories, campaign.starts(), strict=True):
+        d = np.asarray(traj.unit_direction)
+        pts = [
+            PlannedPoint(
+                traj.name, k, tuple(float(v) for v in np.asarray(start) + k * traj.step_mm * d)
+            )
+            for k in range(traj.points)
+        ]
+        appr = (
+            approach_point(traj.name, pts[0].target, tuple(d), approach) if approach > 0 else None
+        )
+        trajs.append(PlannedTrajectory(traj.name, tuple(float(v) for v in d), appr, pts))
+    return Plan(trajectories=trajs)
+
+
+def check_travel(plan: Plan, travel: dict[str, tuple[float, float]]) -> list[str]:
+    problems = []
+    for p in plan.all_targets():
+        for axis, value in zip("xyz", p.target, strict=True):
+            lo, hi = travel[axis]
+            if not lo - 1e-9 <= value <= hi + 1e-9:
+                problems.append(
+                    f"{p.label}: {axis}={value:.4f} mm outside travel_mm.{axis} [{lo:g}, {hi:g}]"
+                )
+    return problems
+
+
+def check_sensor_ranges(
+    plan: Plan, predict, half_range_mm: float, margin_mm: float = 0.0
+) -> list[str]:
+    """``predict(target) -> readings (3,)`` in mm (NaN: the beam misses its face)."""
+    problems = []
+    for p in plan.all_targets():
+        r = np.asarray(predict(p.target), dtype=float)
+        for name, value in zip("abc", r, strict=True):
+            if not np.isfinite(value):
+                problems.append(
+                    f"{p.label}: sensor {name}'s beam misses its face of the gauge block"
+                )
+            elif abs(value) > half_range_mm - margin_mm:
+                problems.append(
+                    f"{p.label}: sensor {name} predicted at {value:+.3f} mm, outside its "
+                    f"range ±{half_range_mm:g} mm"
+                )
+    return problems
+
+
+def estimate_duration(
+    plan: Plan,
+    campaign: CampaignConfig,
+    feed_mm_min: float,
+    read_time_s: float,
+    start: Vec3 | None = None,
+) -> float:
+    acq = campaign.acquisition
+    speed = feed_mm_min / 60.0
+    t = 0.0
+    pos = np.asarray(start) if start is not None else None
+    for p in plan.all_targets():
+        tgt = np.asarray(p.target)
+        if pos is not None:
+            t += float(np.linalg.norm(tgt - pos)) / speed
+        pos = tgt
+        if p.index >= 0:
+            t += acq.settle_s + acq.samples_per_point * read_time_s
+    return t
+
+
+def check_campaign(campaign: CampaignConfig, bench: BenchConfig) -> Plan:
+    """The plan with every problem found and a duration estimate; moves nothing."""
+    plan = build_plan(campaign)
+    plan.problems.extend(check_travel(plan, bench.travel_mm))
+    if bench.sim is not None:
+        from drivers.analog import HGC_MODELS
+        from sim_backends.bench import BenchModel, predict_readings_mm
+
+        model = BenchModel(bench.sim)
+        half = HGC_MODELS[bench.sim.sensors.model][1]
+        plan.problems.extend(
+            check_sensor_ranges(plan, lambda q: predict_readings_mm(model, np.asarray(q)), half)
+        )
+        read_time = bench.sim.sensors.read_time_s
+        start = tuple(bench.sim.stage.home_mm)
+    else:
+        plan.notes.append(
+            "sensor ranges are predicted at the start of the run from a first reading "
+            "at the first point"
+        )
+        bus = bench.buses[bench.sensors.bus]
+        baud = bus.baudrate or 9600
+        # two Modbus transactions (~8 + ~21 bytes each way) of 11 bits per byte, plus turnaround
+        read_time = 2 * (40 * 11 / baud + 0.005)
+        start = None
+    plan.duration_s = estimate_duration(plan, campaign, bench.feed_mm_min, read_time, start)
+    return plan

@@ -1,0 +1,186 @@
+"""One campaign run, end to end: check, open the bench, acquire, analyse.
+
+Shared by ``orthod run`` and the daemon so that both produce the same run
+directory and the same results.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from drivers.base import Bench
+from drivers.errors import DeviceError
+from orthod.benchbuild import open_bench
+from orthod.config import AnalysisConfig, BenchConfig, LoadedCampaign, resolved_campaign_dict
+from orthod.errors import EstimationError, RunFailed, UserInputError
+from orthod.estimate.analysis import analyze
+from orthod.plan import Plan, check_campaign, check_sensor_ranges
+from orthod.sequencer import Progress, RunControl, Sequencer
+from orthod.store import RunStore, read_samples, to_trajectories
+
+
+@dataclass
+class RunOutcome:
+    status: str  # completed | aborted | interrupted | failed
+    run_dir: Path
+    results: dict | None
+    reason: str = ""
+
+
+def analyze_run_dir(run_dir: Path, analysis: AnalysisConfig | None = None) -> dict:
+    """Analyse a run directory's samples.csv with its own (or the given) analysis."""
+    run_dir = Path(run_dir)
+    campaign_file = run_dir / "campaign.yaml"
+    data = (yaml.safe_load(campaign_file.read_text()) or {}) if campaign_file.exists() else {}
+    if analysis is None and data.get("analysis") is not None:
+        analysis = AnalysisConfig.model_validate(data["analysis"])
+    trajs = to_trajectories(read_samples(run_dir / "samples.csv"))
+    return analyze(trajs, analysis, resolution_mm=_resolution_from_bench(data.get("bench")))
+
+
+def analyze_samples_file(path: Path, analysis: AnalysisConfig | None = None) -> dict:
+    """A bare samples.csv: its run directory's settings apply if it sits in one."""
+    path = Path(path)
+    if (path.parent / "campaign.yaml").exists() and path.name == "samples.csv":
+        return analyze_run_dir(path.parent, analysis)
+    return analyze(to_trajectories(read_samples(path)), analysis)
+
+
+def _resolution_from_bench(bench: dict | None) -> float:
+    """Sensor reading resolution (one ADC step in mm) for the rejection floor."""
+    if not bench:
+        return 0.0
+    try:
+        cfg = BenchConfig.model_validate(bench)
+    except Exception:
+        return 0.0
+    from drivers.analog import preset_scale, volts_step
+
+    if cfg.sim is not None:
+        s = cfg.sim.sensors
+        return volts_step(s.encoding, s.input_range_v) * preset_scale(s.model).mm_per_volt
+    if cfg.sensors is not None:
+        step = volts_step(cfg.sensors.encoding, cfg.sensors.input_range_v)
+        return max(abs(ch.scale().mm_per_volt) for ch in cfg.sensors.channels.values()) * step
+    return 0.0
+
+
+def plan_or_raise(loaded: LoadedCampaign) -> Plan:
+    plan = check_campaign(loaded.campaign, loaded.bench)
+    if plan.problems:
+        raise UserInputError(
+            f"{loaded.path}: the campaign cannot run as planned; nothing was moved:\n  "
+            + "\n  ".join(plan.problems)
+        )
+    return plan
+
+
+def _preflight_hardware(bench: Bench, plan: Plan, store: RunStore) -> list[str]:
+    """Predict sensor readings from a first reading at the first point (nominal geometry:
+    sensor a follows x, b y, c z)."""
+    first = plan.trajectories[0].points[0]
+    bench.stage.move_to(first.target)
+    r0 = bench.sensors.read()
+    base = np.array([r0["a"], r0["b"], r0["c"]])
+    p0 = np.asarray(first.target)
+    half = None
+    cfg = getattr(bench, "sensor_half_range_mm", None)
+    if cfg:
+        half = float(cfg)
+    store.event("preflight_reading", readings_mm=base.tolist(), at_mm=list(first.target))
+    if half is None:
+        return []
+    return check_sensor_ranges(plan, lambda q: base + (np.asarray(q) - p0), half)
+
+
+def execute(
+    loaded: LoadedCampaign,
+    *,
+    resume_dir: Path | None = None,
+    output_dir: Path | None = None,
+    control: RunControl | None = None,
+    progress: Callable[[Progress], None] | None = None,
+    on_store: Callable[[RunStore], None] | None = None,
+    wire_log: str | None = None,
+    bench: Bench | None = None,
+    interrupted_status: str = "interrupted",
+) -> RunOutcome:
+    """Run (or resume) a campaign. Raises UserInputError before anything moves."""
+    campaign = loaded.campaign
+    plan = plan_or_raise(loaded)
+    resolved = resolved_campaign_dict(loaded)
+    done: set[tuple[str, int]] = set()
+    if resume_dir is not None:
+        resume_dir = Path(resume_dir)
+        stored_file = resume_dir / "campaign.yaml"
+        if not stored_file.exists():
+            raise UserInputError(f"{resume_dir}: not a run directory (no campaign.yaml)")
+        stored = yaml.safe_load(stored_file.read_text())
+        if yaml.safe_load(yaml.safe_dump(resolved, sort_keys=False)) != stored:
+            raise UserInputError(
+                f"--resume {resume_dir}: the campaign differs from the run's own campaign.yaml"
+            )
+        store = RunStore(resume_dir)
+        store.open(truncate_to_rows=0)
+        done = {(s.trajectory, s.index) for s in read_samples(store.samples_path)}
+    else:
+        out = output_dir if output_dir is not None else Path(campaign.output.dir)
+        store = RunStore.create(out, campaign.name, resolved)
+    if on_store is not None:
+        on_store(store)
+    control = control or RunControl()
+    owns_bench = bench is None
+    status, reason = "failed", ""
+    try:
+        try:
+            if bench is None:
+                bench = open_bench(
+                    loaded.bench,
+                    wire_log=wire_log,
+                    on_retry=lambda info: store.event("retry", **info),
+                )
+        except DeviceError as exc:
+            store.event("stop", status="failed", reason=str(exc))
+            raise RunFailed(f"cannot open the bench: {exc}") from exc
+        store.event(
+            "start" if resume_dir is None else "resume_run",
+            campaign=campaign.name,
+            bench=loaded.bench.name,
+            total_points=plan.total_points,
+            already_done=len(done),
+            estimated_duration_s=plan.duration_s,
+        )
+        if loaded.bench.sim is None and not done:
+            problems = _preflight_hardware(bench, plan, store)
+            if problems:
+                store.event("stop", status="failed", reason="sensor range check failed")
+                raise UserInputError("sensor range check failed:\n  " + "\n  ".join(problems))
+        seq = Sequencer(bench, campaign, plan, store, control, done=done, progress=progress)
+        status = seq.run()
+        reason = seq.failure
+        if status == "aborted" and control.abort_reason.startswith("interrupted"):
+            status = interrupted_status
+        results = None
+        if status == "completed":
+            try:
+                results = analyze(
+                    to_trajectories(read_samples(store.samples_path)),
+                    campaign.analysis,
+                    resolution_mm=bench.sensor_resolution_mm,
+                )
+            except EstimationError as exc:
+                store.event("stop", status="failed", reason=f"analysis: {exc}")
+                raise
+            results["run"] = {"name": campaign.name, "dir": store.path.name}
+            store.write_results(results)
+        store.event("stop", status=status, reason=reason)
+        return RunOutcome(status, store.path, results, reason)
+    finally:
+        store.close()
+        if owns_bench and bench is not None:
+            bench.close()

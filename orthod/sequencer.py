@@ -1,0 +1,280 @@
+"""Acquisition: drive the planned points, read the devices, hand samples on.
+
+One point is: (approach on a trajectory's first point) → move → closed-loop
+correction on the encoders → settle → read the encoders and
+``samples_per_point`` reads of the three sensors → one samples.csv row,
+fsync'd. Between points is the only place a run pauses or aborts
+(a checkpoint), except that an abort or Ctrl-C stops a move at once.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivers.base import AXES, Bench
+from drivers.errors import DeviceError
+from orthod.config import CampaignConfig
+from orthod.plan import Plan, PlannedPoint
+from orthod.store import RunStore, Sample
+
+
+class RunControl:
+    """Pause / resume / abort of a running campaign, from any thread.
+
+    The CLI's signal handlers and the daemon's API use the same object.
+    """
+
+    def __init__(self) -> None:
+        self._running = threading.Event()
+        self._running.set()
+        self._abort = threading.Event()
+        self.abort_reason = ""
+        self.stage_stop: Callable[[], None] | None = None
+
+    @property
+    def paused(self) -> bool:
+        return not self._running.is_set()
+
+    @property
+    def aborted(self) -> bool:
+        return self._abort.is_set()
+
+    def pause(self) -> None:
+        self._running.clear()
+
+    def resume(self) -> None:
+        self._running.set()
+
+    def abort(self, reason: str = "aborted", *, stop_stage: bool = True) -> None:
+        """Abort the run; stops the stage at once (feed hold + reset)."""
+        self.abort_reason = self.abort_reason or reason
+        self._abort.set()
+        self._running.set()
+        if stop_stage and self.stage_stop is not None:
+            try:
+                self.stage_stop()
+            except Exception:  # stopping is best effort here; the sequencer stops again
+                pass
+
+    def wait_while_paused(
+        self, on_pause: Callable[[], None], on_resume: Callable[[], None]
+    ) -> None:
+        if self._running.is_set():
+            return
+        on_pause()
+        while not self._running.wait(0.05):
+            pass
+        if not self.aborted:
+            on_resume()
+
+
+@dataclass(frozen=True)
+class Progress:
+    done: int
+    total: int
+    trajectory: str
+    eta_s: float
+
+
+class Aborted(Exception):
+    pass
+
+
+class Sequencer:
+    """Runs one campaign's plan on one bench into one run store."""
+
+    def __init__(
+        self,
+        bench: Bench,
+        campaign: CampaignConfig,
+        plan: Plan,
+        store: RunStore,
+        control: RunControl | None = None,
+        *,
+        done: set[tuple[str, int]] | None = None,
+        progress: Callable[[Progress], None] | None = None,
+        device_retries: int = 2,
+    ) -> None:
+        self.bench = bench
+        self.campaign = campaign
+        self.plan = plan
+        self.store = store
+        self.control = control or RunControl()
+        self.done = set(done or ())
+        self.progress = progress
+        self.device_retries = device_retries
+        self.failure: str = ""
+        if bench.stage is not None:
+            self.control.stage_stop = bench.stage.stop
+
+    # -- helpers ---------------------------------------------------------------
+    def _checkpoint(self) -> None:
+        self.control.wait_while_paused(
+            lambda: self.store.event("pause"), lambda: self.store.event("resume")
+        )
+        if self.control.aborted:
+            raise Aborted(self.control.abort_reason)
+
+    def _read_encoders(self) -> np.ndarray | None:
+        if self.bench.encoders is None:
+            return None
+        r = self.bench.encoders.read()
+        return np.array([r[a] for a in AXES], dtype=float)
+
+    def _move(self, p: PlannedPoint) -> np.ndarray | None:
+        """Move to the target, then correct on the encoders until within tolerance."""
+        stage = self.bench.stage
+        acq = self.campaign.acquisition
+        target = np.asarray(p.target, dtype=float)
+        stage.move_to(tuple(target))
+        if self.control.aborted:
+            raise Aborted(self.control.abort_reason)
+        enc = self._read_encoders()
+        if enc is None or p.index < 0:
+            return enc
+        command = target.copy()
+        for attempt in range(1, acq.max_corrections + 1):
+            err = target - enc
+            if float(np.max(np.abs(err))) <= acq.position_tolerance_mm:
+                return enc
+            command = command + err
+            self.store.event(
+                "correction",
+                trajectory=p.trajectory,
+                index=p.index,
+                attempt=attempt,
+                error_mm=err.tolist(),
+                command_mm=command.tolist(),
+            )
+            stage.move_to(tuple(command))
+            if self.control.aborted:
+                raise Aborted(self.control.abort_reason)
+            enc = self._read_encoders()
+        err = target - enc
+        if float(np.max(np.abs(err))) > acq.position_tolerance_mm:
+            self.store.event(
+                "tolerance_not_met",
+                trajectory=p.trajectory,
+                index=p.index,
+                error_mm=err.tolist(),
+                tolerance_mm=acq.position_tolerance_mm,
+            )
+        return enc
+
+    def _read_sensors(self, n: int) -> tuple[np.ndarray, np.ndarray | None]:
+        reads = np.empty((n, 3))
+        for i in range(n):
+            r = self.bench.sensors.read()
+            reads[i] = (r["a"], r["b"], r["c"])
+        mean = reads.mean(axis=0)
+        sd = reads.std(axis=0, ddof=1) if n > 1 else None
+        return mean, sd
+
+    def _acquire(self, p: PlannedPoint) -> Sample:
+        """One point, with device faults retried per policy."""
+        acq = self.campaign.acquisition
+        last: DeviceError | None = None
+        for attempt in range(self.device_retries + 1):
+            try:
+                enc = self._move(p)
+                self.bench.clock.sleep(acq.settle_s)
+                enc_after = self._read_encoders()
+                if enc_after is not None:
+                    enc = enc_after
+                mean, sd = self._read_sensors(acq.samples_per_point)
+                return Sample(
+                    trajectory=p.trajectory,
+                    index=p.index,
+                    time_s=self.bench.clock.now() - self._t0,
+                    cmd=p.target,
+                    enc=None if enc is None else tuple(float(v) for v in enc),
+                    s=tuple(float(v) for v in mean),
+                    s_sd=None if sd is None else tuple(float(v) for v in sd),
+                    n=acq.samples_per_point,
+                )
+            except DeviceError as exc:
+                if self.control.aborted:
+                    raise Aborted(self.control.abort_reason) from None
+                last = exc
+                self.store.event(
+                    "fault",
+                    trajectory=p.trajectory,
+                    index=p.index,
+                    attempt=attempt + 1,
+                    device=exc.device,
+                    error=str(exc),
+                    retrying=attempt < self.device_retries,
+                )
+        assert last is not None
+        raise last
+
+    # -- the run ---------------------------------------------------------------
+    def run(self) -> str:
+        """Acquire every point not yet done. Returns completed | aborted | failed."""
+        self._t0 = self.bench.clock.now()
+        total = self.plan.total_points
+        done_count = len(self.done)
+        wall0 = time.monotonic()
+        acquired = 0
+        status = "completed"
+        try:
+            for traj in self.plan.trajectories:
+                todo = [p for p in traj.points if (p.trajectory, p.index) not in self.done]
+                if not todo:
+                    continue
+                self._checkpoint()
+                self.store.event("trajectory_start", trajectory=traj.name, points=len(todo))
+                if self.campaign.acquisition.approach_mm > 0:
+                    from orthod.plan import approach_point
+
+                    appr = approach_point(
+                        traj.name,
+                        todo[0].target,
+                        traj.direction,
+                        self.campaign.acquisition.approach_mm,
+                    )
+                    self._move(appr)
+                for p in todo:
+                    self._checkpoint()
+                    sample = self._acquire(p)
+                    self.store.append_sample(sample)
+                    self.done.add((p.trajectory, p.index))
+                    acquired += 1
+                    done_count += 1
+                    self.store.notify(
+                        "sample", sample=sample.__dict__, done=done_count, total=total
+                    )
+                    if self.progress is not None:
+                        rate = (time.monotonic() - wall0) / acquired
+                        self.progress(
+                            Progress(done_count, total, traj.name, rate * (total - done_count))
+                        )
+                self.store.event("trajectory_end", trajectory=traj.name)
+        except Aborted as exc:
+            status = "aborted"
+            self.failure = str(exc)
+            self._stop_stage()
+        except DeviceError as exc:
+            status = "failed"
+            self.failure = str(exc)
+            self._stop_stage()
+        except BaseException:
+            self._stop_stage()
+            raise
+        return status
+
+    def _stop_stage(self) -> None:
+        if self.bench.stage is not None:
+            try:
+                self.bench.stage.stop()
+            except Exception as exc:
+                self.store.event(
+                    "fault",
+                    device=getattr(self.bench.stage, "name", "stage"),
+                    error=f"stop failed: {exc}",
+                )

@@ -1,0 +1,294 @@
+"""The run directory (SPEC §5): append-only samples, events, atomic results.
+
+Rows and events are flushed and fsync'd as each point completes, so a run
+killed at any moment leaves a directory that can be analysed and resumed:
+a torn last line is detected and ignored.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from orthod.errors import UserInputError
+from orthod.estimate.analysis import TrajectorySamples
+
+SAMPLES_HEADER = (
+    "trajectory,index,time_s,cmd_x_mm,cmd_y_mm,cmd_z_mm,enc_x_mm,enc_y_mm,enc_z_mm,"
+    "u_mm,v_mm,w_mm,u_sd_mm,v_sd_mm,w_sd_mm,n"
+)
+COLUMNS = SAMPLES_HEADER.split(",")
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One completed point: what samples.csv holds in one row."""
+
+    trajectory: str
+    index: int
+    time_s: float
+    cmd: tuple[float, float, float]
+    enc: tuple[float, float, float] | None
+    s: tuple[float, float, float]
+    s_sd: tuple[float, float, float] | None
+    n: int
+
+    def row(self) -> str:
+        def num(v: float | None) -> str:
+            return "" if v is None else repr(float(v))
+
+        enc = self.enc or (None, None, None)
+        sd = self.s_sd or (None, None, None)
+        fields = [self.trajectory, str(self.index), num(self.time_s)]
+        fields += [num(v) for v in (*self.cmd, *enc, *self.s, *sd)]
+        fields.append(str(self.n))
+        return ",".join(fields) + "\n"
+
+
+def fsync_write(fh: io.TextIOBase, text: str) -> None:
+    fh.write(text)
+    fh.flush()
+    os.fsync(fh.fileno())
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write via a temp file in the same directory and rename over the target."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _clean_json(obj: Any) -> Any:
+    """NaN/inf are not JSON: write them as null."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _clean_json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_clean_json(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return _clean_json(obj.item())
+    return obj
+
+
+def dumps_json(obj: Any, **kw: Any) -> str:
+    return json.dumps(_clean_json(obj), allow_nan=False, **kw)
+
+
+def new_run_dir(output_dir: Path, name: str) -> Path:
+    """<dir>/<UTC timestamp to the millisecond>-<name>/, -2, -3 … if taken."""
+    output_dir.mkdir(parents=True, exist_ok=True)
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%f")[:-3] + "Z"
+    base = output_dir / f"{stamp}-{name}"
+    candidate, n = base, 1
+    while True:
+        try:
+            candidate.mkdir()
+            return candidate
+        except FileExistsError:
+            n += 1
+            candidate = Path(f"{base}-{n}")
+
+
+class RunStore:
+    """Writer of one run directory."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.samples_path = self.path / "samples.csv"
+        self.events_path = self.path / "events.jsonl"
+        self.results_path = self.path / "results.json"
+        self._samples: io.TextIOWrapper | None = None
+        self._events: io.TextIOWrapper | None = None
+        self.listeners: list = []  # callables(event dict), e.g. the daemon's SSE feed
+
+    @classmethod
+    def create(cls, output_dir: Path, name: str, campaign: dict) -> RunStore:
+        store = cls(new_run_dir(output_dir, name))
+        atomic_write_text(store.path / "campaign.yaml", yaml.safe_dump(campaign, sort_keys=False))
+        store.open(truncate_to_rows=None)
+        return store
+
+    def open(self, truncate_to_rows: int | None) -> None:
+        """Open for appending; on resume first cut samples.csv to its complete rows."""
+        if truncate_to_rows is not None or not self.samples_path.exists():
+            keep = complete_rows_text(self.samples_path) if self.samples_path.exists() else ""
+            atomic_write_text(self.samples_path, SAMPLES_HEADER + "\n" + keep)
+        if self.events_path.exists():
+            repair_torn_tail(self.events_path)
+        self._samples = open(self.samples_path, "a", encoding="utf-8", newline="")  # noqa: SIM115
+        self._events = open(self.events_path, "a", encoding="utf-8")  # noqa: SIM115
+
+    def append_sample(self, sample: Sample) -> None:
+        assert self._samples is not None
+        fsync_write(self._samples, sample.row())
+
+    def event(self, kind: str, **fields: Any) -> dict:
+        assert self._events is not None
+        record = {"t": datetime.now(UTC).isoformat(timespec="milliseconds"), "event": kind}
+        record.update(fields)
+        fsync_write(self._events, dumps_json(record) + "\n")
+        for listener in list(self.listeners):
+            try:
+                listener(record)
+            except Exception:  # a slow or broken listener must never stop acquisition
+                pass
+        return record
+
+    def notify(self, kind: str, **fields: Any) -> None:
+        """Tell listeners without writing to events.jsonl (per-sample progress)."""
+        record = {"event": kind, **fields}
+        for listener in list(self.listeners):
+            try:
+                listener(record)
+            except Exception:  # never let a listener stop acquisition
+                pass
+
+    def write_results(self, results: dict) -> None:
+        atomic_write_text(self.results_path, dumps_json(results, indent=2) + "\n")
+
+    def close(self) -> None:
+        for fh in (self._samples, self._events):
+            if fh is not None:
+                fh.close()
+        self._samples = self._events = None
+
+
+def repair_torn_tail(path: Path) -> None:
+    """Drop an unterminated last line (a write cut by a crash)."""
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        cut = data.rfind(b"\n") + 1
+        with open(path, "r+b") as fh:
+            fh.truncate(cut)
+
+
+def _parse_row(fields: list[str]) -> Sample:
+    def f(i: int) -> float | None:
+        v = fields[i].strip()
+        return None if v == "" else float(v)
+
+    def vec(i: int) -> tuple[float, float, float] | None:
+        vals = (f(i), f(i + 1), f(i + 2))
+        if all(v is None for v in vals):
+            return None
+        if any(v is None for v in vals):
+            raise ValueError("a vector has some of its three columns empty")
+        return vals  # type: ignore[return-value]
+
+    cmd = vec(3)
+    s = vec(9)
+    if cmd is None or s is None:
+        raise ValueError("cmd_* and u/v/w columns are required")
+    time_s = f(2)
+    return Sample(
+        trajectory=fields[0],
+        index=int(fields[1]),
+        time_s=0.0 if time_s is None else time_s,
+        cmd=cmd,
+        enc=vec(6),
+        s=s,
+        s_sd=vec(12),
+        n=int(fields[15]) if fields[15].strip() else 1,
+    )
+
+
+def read_samples(path: Path) -> list[Sample]:
+    """All complete rows of a samples.csv; a torn last line is ignored.
+
+    Any other bad row is an error naming the file and line.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise UserInputError(f"{path}: file not found") from None
+    except OSError as exc:
+        raise UserInputError(f"{path}: cannot read: {exc}") from None
+    text = raw.decode("utf-8", errors="replace")
+    lines = text.split("\n")
+    torn = not text.endswith("\n")
+    if not lines or lines[0].strip() != SAMPLES_HEADER:
+        raise UserInputError(f"{path}:1: not an orthod samples.csv (header differs from SPEC §5)")
+    body = lines[1:]
+    if torn and body:
+        body = body[:-1]  # the last line was cut by a crash: ignore it
+    samples = []
+    for lineno, line in enumerate(body, start=2):
+        if not line.strip():
+            continue
+        fields = next(csv.reader([line]))
+        if len(fields) != len(COLUMNS):
+            raise UserInputError(f"{path}:{lineno}: {len(fields)} columns, expected {len(COLUMNS)}")
+        try:
+            samples.append(_parse_row(fields))
+        except ValueError as exc:
+            raise UserInputError(f"{path}:{lineno}: {exc}") from None
+    return samples
+
+
+def complete_rows_text(path: Path) -> str:
+    """The complete data rows of samples.csv as text (for resume truncation)."""
+    return "".join(s.row() for s in read_samples(path))
+
+
+def to_trajectories(samples: list[Sample]) -> list[TrajectorySamples]:
+    """Group rows by trajectory, in order of first appearance, sorted by index."""
+    groups: dict[str, list[Sample]] = {}
+    for s in samples:
+        groups.setdefault(s.trajectory, []).append(s)
+    out = []
+    for name, rows in groups.items():
+        rows = sorted(rows, key=lambda r: r.index)
+        has_enc = all(r.enc is not None for r in rows)
+        has_sd = all(r.s_sd is not None for r in rows)
+        out.append(
+            TrajectorySamples(
+                name=name,
+                index=np.array([r.index for r in rows]),
+                cmd=np.array([r.cmd for r in rows], dtype=float),
+                enc=np.array([r.enc for r in rows], dtype=float) if has_enc else None,
+                s=np.array([r.s for r in rows], dtype=float),
+                s_sd=np.array([r.s_sd for r in rows], dtype=float) if has_sd else None,
+                n=np.array([r.n for r in rows]),
+            )
+        )
+    return out
+
+
+def read_events(path: Path) -> list[dict]:
+    """events.jsonl; a torn last line is ignored."""
+    out = []
+    if not path.exists():
+        return out
+    text = path.read_text(encoding="utf-8", errors="replace")
+    lines = text.split("\n")
+    if not text.endswith("\n"):
+        lines = lines[:-1]
+    for line in lines:
+        if line.strip():
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return out
