@@ -69,6 +69,14 @@ class AnalysisConfig(_Strict):
     threshold_deg: float = Field(0.05, gt=0, description="T_abc of the paper's Table 1")
     scale_calibration: Literal["auto", "encoder", "none"] = "auto"
     uncertainty: UncertaintyConfig = Field(default_factory=UncertaintyConfig)
+class EncoderBudgetConfig(_Strict):
+    """Type-B inputs of the encoders (default zero)."""
+
+    resolution_mm: float = Field(
+        0.0, ge=0, description="quantisation step of the encoder readings, mm (uniform)"
+    )
+
+
     artifact: ArtifactConfig = Field(default_factory=ArtifactConfig)
     sensors: SensorBudgetConfig = Field(default_factory=SensorBudgetConfig)
 
@@ -80,6 +88,7 @@ class AnalysisConfig(_Strict):
             update={
                 "outliers": OutlierConfig(method="fixed", threshold_mm=0.02),
                 "scale_calibration": "none",
+    encoders: EncoderBudgetConfig = Field(default_factory=EncoderBudgetConfig)
             }
         )
 

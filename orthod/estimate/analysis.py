@@ -6,16 +6,24 @@ trajectory, in campaign order), the results document of SPEC §5 out.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from orthod.config import AnalysisConfig
 from orthod.errors import EstimationError
-from orthod.estimate.angles import angle_record, included_angle_deg, overall_verdict, pairs
+from orthod.estimate.angles import (
+    angle_record,
+    included_angle_deg,
+    overall_verdict,
+    pairs,
+    verdict,
+)
+from orthod.estimate.calibration import ScaleCalibration, fit_scale_calibration
 from orthod.estimate.compensation import compensation_from_axes, stage_axes
-from orthod.estimate.lines import LineFit, fit_with_rejection
+from orthod.estimate.lines import LineFit, best_fit, fit_with_rejection
+from orthod.estimate.straightness import straightness, straightness_record
+from orthod.estimate.uncertainty import TypeB, closed_form_u, monte_carlo, noise_covariance
 
 RESULTS_SCHEMA = "orthod.results/1"
 
@@ -62,31 +70,6 @@ def _slope(fit: LineFit, points: np.ndarray, travel: np.ndarray) -> np.ndarray:
     return fit.line.direction * float(along @ t) / var
 
 
-def _angle_u_deg(fa: LineFit, pa: np.ndarray, fb: LineFit, pb: np.ndarray) -> float:
-    """Closed-form standard uncertainty of the included angle, deg.
-
-    Only noise across a line in the plane of the two directions moves the
-    angle: for line a, var = σ²/Σ(t−t̄)² with σ² the residual variance along
-    the in-plane normal (N−2 degrees of freedom) and t the along-line
-    coordinates; the two lines are independent.
-    """
-    total = 0.0
-    for f, p, other in ((fa, pa, fb.direction), (fb, pb, fa.direction)):
-        d = f.direction
-        normal = other - (other @ d) * d
-        norm = float(np.linalg.norm(normal))
-        if norm < 1e-12:
-            return float("nan")
-        normal /= norm
-        used = p[f.used]
-        rel = used - f.point
-        r = rel @ normal
-        t = rel @ d
-        dof = max(len(used) - 2, 1)
-        total += float(r @ r) / dof / float(t @ t)
-    return math.degrees(math.sqrt(total))
-
-
 def fit_trajectories(
     trajs: list[TrajectorySamples],
     cfg: AnalysisConfig,
@@ -109,51 +92,193 @@ def fit_trajectories(
     ]
 
 
+def _refit(fit: LineFit, points: np.ndarray, travel: np.ndarray, name: str) -> LineFit:
+    """The same points kept, fitted again (after the scale correction)."""
+    line = best_fit(points[fit.used], travel[fit.used], name)
+    return LineFit(
+        line=line,
+        used=fit.used,
+        rejected=fit.rejected,
+        threshold_mm=fit.threshold_mm,
+        noise_mm=fit.noise_mm,
+    )
+
+
+@dataclass(frozen=True)
+class _FitStats:
+    """Per trajectory, what the uncertainty needs (raw readings, used points)."""
+
+    slope: np.ndarray  # (3,) raw readings per mm of travel
+    sxx: float  # Σ (t − t̄)², mm²
+    scatter: np.ndarray  # (3, 3) Σ ρρᵀ of the raw residuals about the raw line
+    n_used: int
+    direction: np.ndarray  # raw line direction
+    model: np.ndarray  # (N, 3) the fitted model's raw readings at every point
+
+
+def _fit_stats(fit: LineFit, points: np.ndarray, travel: np.ndarray) -> _FitStats:
+    used = fit.used
+    p, t = points[used], travel[used]
+    tbar = t.mean()
+    tc = t - tbar
+    sxx = float(tc @ tc)
+    if sxx <= 0:
+        raise EstimationError("zero travel among the points used")
+    slope = tc @ (p - fit.point) / sxx
+    rel = p - fit.point
+    perp = rel - np.outer(rel @ fit.direction, fit.direction)
+    model = fit.point + np.outer(travel - tbar, slope)
+    return _FitStats(
+        slope=slope,
+        sxx=sxx,
+        scatter=perp.T @ perp,
+        n_used=int(used.sum()),
+        direction=fit.direction,
+        model=model,
+    )
+
+
+def _calibration(
+    trajs: list[TrajectorySamples], cfg: AnalysisConfig, points: list[np.ndarray], fits: list
+) -> tuple[ScaleCalibration | None, str]:
+    """The scale calibration the settings ask for, and a note on why (not)."""
+    mode = cfg.scale_calibration
+    has_enc = all(t.enc is not None for t in trajs)
+    if mode == "none":
+        return None, "off (analysis.scale_calibration: none)"
+    if not has_enc:
+        if mode == "encoder":
+            raise EstimationError(
+                "analysis.scale_calibration: encoder needs encoder readings (enc_x_mm, "
+                "enc_y_mm, enc_z_mm) in every row; these samples have none "
+                "(use scale_calibration: auto or none)"
+            )
+        return None, "skipped: no encoder readings"
+    try:
+        cal = fit_scale_calibration(points, [t.enc for t in trajs], [f.used for f in fits])
+    except EstimationError as exc:
+        if mode == "encoder":
+            raise
+        return None, f"skipped: {exc}"
+    return cal, "encoder-referenced"
+
+
 def analyze(
     trajs: list[TrajectorySamples], cfg: AnalysisConfig | None = None, *, resolution_mm: float = 0.0
 ) -> dict:
-    """Analyse a campaign's samples; returns the results.json document."""
+    """Analyse a campaign's samples; returns the results.json document.
+
+    Readings in mm (Q-UVW), stage positions in mm (O-XYZ); angles in deg.
+    Steps: TLS + gross-error rejection on the raw readings; the
+    encoder-referenced scale calibration on the points kept (when enabled);
+    refit of the corrected readings; angles, uncertainty, verdicts,
+    straightness, compensation.
+    """
     cfg = (cfg or AnalysisConfig()).effective()
     if len(trajs) < 2:
         raise EstimationError(f"{len(trajs)} trajectory in the data; angles need at least 2")
-    points = [np.asarray(t.s, dtype=float) for t in trajs]
-    fits = fit_trajectories(trajs, cfg, points, resolution_mm)
+    raw = [np.asarray(t.s, dtype=float) for t in trajs]
+    travels = [t.travel() for t in trajs]
+    raw_fits = fit_trajectories(trajs, cfg, raw, resolution_mm)
     names = [t.name for t in trajs]
+    stats = [_fit_stats(f, p, tr) for f, p, tr in zip(raw_fits, raw, travels, strict=True)]
+
+    cal, cal_note = _calibration(trajs, cfg, raw, raw_fits)
+    if cal is not None:
+        points = [cal.correct(p) for p in raw]
+        fits = [
+            _refit(f, p, tr, n)
+            for f, p, tr, n in zip(raw_fits, points, travels, names, strict=True)
+        ]
+    else:
+        points, fits = raw, raw_fits
 
     lines: dict[str, dict] = {}
     for t, f, p in zip(trajs, fits, points, strict=True):
         d = f.line.distances(p)
+        st = straightness(p, f.point, f.direction, f.used)
+        straight, residuals = straightness_record(st, t.index)
         lines[t.name] = {
             "point_mm": f.point.tolist(),
             "direction": f.direction.tolist(),
+            "direction_angles_deg": np.degrees(np.arccos(np.clip(f.direction, -1, 1))).tolist(),
             "points": len(p),
             "used": int(f.used.sum()),
             "rejected": [int(t.index[i]) for i in f.rejected],
             "rms_residual_mm": float(np.sqrt(np.mean(d[f.used] ** 2))),
+            "straightness_mm": straight,
+            "residuals": residuals,
             "stage_direction": t.stage_direction().tolist(),
             "travel_mm": float(np.ptp(t.travel())),
             "rejection_threshold_mm": f.threshold_mm,
         }
 
-    angles: dict[str, dict] = {}
-    for i, j, pair in pairs(names):
-        a, b = fits[i].direction, fits[j].direction
-        if float(np.linalg.norm(np.cross(a, b))) < 1e-9:
+    for i, j, _ in pairs(names):
+        if float(np.linalg.norm(np.cross(fits[i].direction, fits[j].direction))) < 1e-9:
             raise EstimationError(
                 f"trajectories {names[i]!r} and {names[j]!r} are parallel: no included angle"
             )
-        angle = included_angle_deg(a, b)
-        u = _angle_u_deg(fits[i], points[i], fits[j], points[j])
-        angles[pair] = angle_record(angle, u, cfg.uncertainty.k, cfg.threshold_deg)
+    type_b = TypeB(
+        scale_rel=cfg.sensors.scale_rel,
+        face_squareness_rad=np.radians(cfg.artifact.face_squareness_deg),
+        encoder_resolution_mm=cfg.encoders.resolution_mm if cal is not None else 0.0,
+    )
+    sigma = noise_covariance(
+        np.array([s.scatter for s in stats]),
+        np.array([s.n_used for s in stats], dtype=float),
+        np.array([s.direction for s in stats]),
+        resolution_mm,
+    )
+    stage_dirs = np.array([t.stage_direction() for t in trajs])
+    slopes = np.array([s.slope for s in stats])
+    sxx = np.array([s.sxx for s in stats])
+    u_cf = np.degrees(closed_form_u(slopes, sxx, stage_dirs, sigma, cal is not None, type_b))
+    unc_method: dict = {"method": cfg.uncertainty.method, "k": cfg.uncertainty.k}
+    mc = None
+    if cfg.uncertainty.method == "monte-carlo":
+        out = cfg.outliers
+        mc = monte_carlo(
+            [s.model for s in stats],
+            travels,
+            [np.asarray(t.enc, float) for t in trajs] if cal is not None else None,
+            sigma,
+            calibrate=cal is not None,
+            outliers={
+                "method": out.method,
+                "k": out.k,
+                "max_fraction": out.max_fraction,
+                "threshold_mm": out.threshold_mm,
+            },
+            resolution_mm=resolution_mm,
+            type_b=type_b,
+            trials=cfg.uncertainty.trials,
+            seed=cfg.uncertainty.seed,
+        )
+        unc_method.update({"trials": cfg.uncertainty.trials, "seed": cfg.uncertainty.seed})
+    unc_method["noise_sd_mm"] = dict(zip("uvw", np.sqrt(np.diag(sigma)).tolist(), strict=True))
+
+    angles: dict[str, dict] = {}
+    for p_i, (i, j, pair) in enumerate(pairs(names)):
+        angle = included_angle_deg(fits[i].direction, fits[j].direction)
+        k = cfg.uncertainty.k
+        if mc is None:
+            rec = angle_record(angle, float(u_cf[p_i]), k, cfg.threshold_deg)
+        else:
+            rec = angle_record(angle, float(mc.u_deg[p_i]), k, cfg.threshold_deg)
+            # JCGM 101: U is the half-width of the shortest 95 % interval
+            rec["U_deg"] = float(mc.U_deg[p_i])
+            rec["verdict"] = verdict(rec["deviation_deg"], rec["U_deg"], cfg.threshold_deg)
+            rec["coverage_interval_deg"] = list(mc.interval_deg[p_i])
+        rec["u_closed_form_deg"] = float(u_cf[p_i])
+        angles[pair] = rec
     verdicts = [a["verdict"] for a in angles.values()]
 
     compensation: dict | None
     try:
-        dirs = np.array([t.stage_direction() for t in trajs])
-        slopes = np.array(
-            [_slope(f, p, t.travel()) for t, f, p in zip(trajs, fits, points, strict=True)]
+        slopes_c = np.array(
+            [_slope(f, p, tr) for f, p, tr in zip(fits, points, travels, strict=True)]
         )
-        comp = compensation_from_axes(stage_axes(dirs, slopes))
+        comp = compensation_from_axes(stage_axes(stage_dirs, slopes_c))
         compensation = {
             "axes": comp.axes.tolist(),
             "matrix": comp.matrix.tolist(),
@@ -163,7 +288,7 @@ def analyze(
         compensation = {"axes": None, "matrix": None, "reason": str(exc)}
 
     overall = overall_verdict(verdicts)
-    return {
+    doc = {
         "schema": RESULTS_SCHEMA,
         "lines": lines,
         "angles": angles,
@@ -176,8 +301,17 @@ def analyze(
             "analysis": cfg.method,
             "line_fit": "total least squares",
             "outliers": cfg.outliers.model_dump(),
-            "scale_calibration": "none",
-            "uncertainty": {"method": "closed-form", "k": cfg.uncertainty.k},
+            "scale_calibration": "encoder" if cal is not None else "none",
+            "scale_calibration_note": cal_note,
+            "uncertainty": unc_method,
+            "type_b": {
+                "sensor_scale_rel": cfg.sensors.scale_rel,
+                "face_squareness_deg": cfg.artifact.face_squareness_deg,
+                "encoder_resolution_mm": cfg.encoders.resolution_mm,
+            },
             "resolution_mm": resolution_mm,
         },
     }
+    if cal is not None:
+        doc["calibration"] = cal.record("encoders")
+    return doc

@@ -1,0 +1,213 @@
+"""The estimator vectorised over trials: many campaigns' data analysed at once.
+
+Same pipeline as :func:`orthod.estimate.analysis.analyze` — TLS lines,
+gross-error rejection (robust or fixed), encoder-referenced scale
+calibration, refit, included angles — with a leading trial axis B on every
+array and loops only over rejection passes and trajectories, never over
+trials. Used by the Monte Carlo uncertainty (JCGM 101) and the simulation
+studies.
+
+Shapes: points (B, N_j, 3) mm in Q-UVW per trajectory j; travel (N_j,) or
+(B, N_j) mm along the trajectory; positions (B or 1, N_j, 3) mm in O-XYZ
+(encoders) for the calibration.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from orthod.estimate.calibration import scale_factors_from_gain
+from orthod.estimate.lines import MIN_POINTS
+
+
+@dataclass(frozen=True)
+class BatchFits:
+    """Per trial: final angles and what the closed-form uncertainty needs."""
+
+    angles_rad: np.ndarray  # (B, P) included angles of the pairs, campaign order
+    directions: np.ndarray  # (B, J, 3) final line directions (calibrated frame if applied)
+    used: list[np.ndarray]  # per trajectory (B, N_j) bool: points kept by the rejection
+    factors: np.ndarray  # (B, 3) scale factors applied (ones without calibration)
+    slopes_raw: np.ndarray  # (B, J, 3) raw readings per mm of travel (used points)
+    sxx: np.ndarray  # (B, J) Σ (t − t̄)² over the used points, mm²
+    scatter_raw: np.ndarray  # (B, J, 3, 3) Σ ρρᵀ of raw residuals about the raw TLS line
+    n_used: np.ndarray  # (B, J)
+
+
+def pair_indices(j: int) -> list[tuple[int, int]]:
+    return [(a, b) for a in range(j) for b in range(a + 1, j)]
+
+
+def angles_between(d: np.ndarray) -> np.ndarray:
+    """Included angles (…, P) rad of unit directions (…, J, 3), pairs in campaign order."""
+    out = []
+    for a, b in pair_indices(d.shape[-2]):
+        da, db = d[..., a, :], d[..., b, :]
+        cross = np.linalg.norm(np.cross(da, db), axis=-1)
+        out.append(np.arctan2(cross, np.sum(da * db, axis=-1)))
+    return np.stack(out, axis=-1)
+
+
+def tls(p: np.ndarray, w: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Masked TLS: (centroid (B, 3), unit direction (B, 3) oriented along t, scatter (B,3,3))."""
+    wf = w.astype(float)
+    n = wf.sum(axis=-1)
+    c = np.einsum("bn,bnk->bk", wf, p) / n[:, None]
+    rel = (p - c[:, None, :]) * wf[..., None]
+    cov = np.einsum("bni,bnj->bij", rel, rel)
+    _, vecs = np.linalg.eigh(cov)
+    d = vecs[..., -1]
+    along = np.einsum("bnk,bk->bn", rel, d)
+    tt = np.broadcast_to(t, w.shape)
+    tbar = (wf * tt).sum(axis=-1) / n
+    sign = np.sign(np.sum(wf * along * (tt - tbar[:, None]), axis=-1))
+    sign[sign == 0] = 1.0
+    return c, d * sign[:, None], cov
+
+
+def distances(p: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+    rel = p - c[:, None, :]
+    along = np.einsum("bnk,bk->bn", rel, d)
+    perp = rel - along[..., None] * d[:, None, :]
+    return np.linalg.norm(perp, axis=-1)
+
+
+def _masked_median(x: np.ndarray, w: np.ndarray) -> np.ndarray:
+    s = np.sort(np.where(w, x, np.inf), axis=-1)
+    m = w.sum(axis=-1)
+    lo = np.take_along_axis(s, ((m - 1) // 2)[:, None], axis=-1)[:, 0]
+    hi = np.take_along_axis(s, (m // 2)[:, None], axis=-1)[:, 0]
+    return 0.5 * (lo + hi)
+
+
+def reject(
+    p: np.ndarray,
+    t: np.ndarray,
+    *,
+    method: str = "robust",
+    k: float = 3.0,
+    max_fraction: float = 0.2,
+    threshold_mm: float = 0.02,
+    resolution_mm: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Gross-error rejection per trial, the rules of ``lines.fit_with_rejection``.
+
+    Returns (used (B, N), centroid, direction, scatter) of the final fit.
+    """
+    b, n, _ = p.shape
+    w = np.ones((b, n), dtype=bool)
+    c, d, cov = tls(p, w, t)
+    if method == "none":
+        return w, c, d, cov
+    budget = min(math.floor(max_fraction * n + 1e-9), n - MIN_POINTS)
+    removed = np.zeros(b, dtype=int)
+    rows = np.arange(b)
+    for _ in range(budget):
+        dist = distances(p, c, d)
+        if method == "robust":
+            s = np.sqrt(_masked_median(dist**2, w) / math.log(2.0))
+            thr = k * np.maximum(s, resolution_mm)
+        else:
+            thr = np.full(b, threshold_mm)
+        over = w & (dist > thr[:, None])
+        active = over.any(axis=-1) & (removed < budget)
+        if not active.any():
+            break
+        score = np.where(over, dist, -np.inf)
+        if method == "robust":
+            drop = np.zeros_like(w)
+            drop[rows, np.argmax(score, axis=-1)] = True
+        else:
+            order = np.argsort(-score, axis=-1)
+            rank = np.empty_like(order)
+            np.put_along_axis(rank, order, np.arange(n)[None, :].repeat(b, 0), axis=-1)
+            drop = over & (rank < (budget - removed)[:, None])
+        drop &= active[:, None]
+        w &= ~drop
+        removed += drop.sum(axis=-1)
+        c, d, cov = tls(p, w, t)
+    return w, c, d, cov
+
+
+def gain(
+    points: list[np.ndarray], positions: list[np.ndarray], used: list[np.ndarray]
+) -> np.ndarray:
+    """G (B, 3, 3): readings = G·positions + per-trajectory intercepts, used points only."""
+    a = 0.0
+    bm = 0.0
+    for p, e, w in zip(points, positions, used, strict=True):
+        wf = w.astype(float)[..., None]
+        n = wf.sum(axis=1)
+        e = np.broadcast_to(e, p.shape)
+        pt = (p - (wf * p).sum(axis=1, keepdims=True) / n[:, None]) * wf
+        et = (e - (wf * e).sum(axis=1, keepdims=True) / n[:, None]) * wf
+        a = a + np.einsum("bni,bnj->bij", pt, et)
+        bm = bm + np.einsum("bni,bnj->bij", et, et)
+    return np.swapaxes(np.linalg.solve(bm, np.swapaxes(a, -1, -2)), -1, -2)
+
+
+def analyze_batch(
+    points: list[np.ndarray],
+    travel: list[np.ndarray],
+    positions: list[np.ndarray] | None = None,
+    *,
+    calibrate: bool = False,
+    method: str = "robust",
+    k: float = 3.0,
+    max_fraction: float = 0.2,
+    threshold_mm: float = 0.02,
+    resolution_mm: float = 0.0,
+) -> BatchFits:
+    """The whole estimator on B trials at once (see module docstring)."""
+    used, raw_dirs, slopes, sxx, scatter, n_used = [], [], [], [], [], []
+    for p, t in zip(points, travel, strict=True):
+        w, c, d, cov = reject(
+            p,
+            t,
+            method=method,
+            k=k,
+            max_fraction=max_fraction,
+            threshold_mm=threshold_mm,
+            resolution_mm=resolution_mm,
+        )
+        wf = w.astype(float)
+        tt = np.broadcast_to(t, w.shape)
+        nu = wf.sum(axis=-1)
+        tc = (tt - ((wf * tt).sum(-1) / nu)[:, None]) * wf
+        s = (tc * tc).sum(-1)
+        g = np.einsum("bn,bnk->bk", tc, p - c[:, None, :]) / s[:, None]
+        # residual scatter about the line: the covariance minus its along-line part
+        lam = np.einsum("bi,bij,bj->b", d, cov, d)
+        scat = cov - lam[:, None, None] * np.einsum("bi,bj->bij", d, d)
+        used.append(w)
+        raw_dirs.append(d)
+        slopes.append(g)
+        sxx.append(s)
+        scatter.append(scat)
+        n_used.append(nu)
+    bsz = points[0].shape[0]
+    factors = np.ones((bsz, 3))
+    if calibrate:
+        if positions is None:
+            raise ValueError("calibration needs positions")
+        factors = scale_factors_from_gain(gain(points, positions, used))
+        dirs = []
+        for p, t, w in zip(points, travel, used, strict=True):
+            _, d, _ = tls(p / factors[:, None, :], w, t)
+            dirs.append(d)
+        directions = np.stack(dirs, axis=1)
+    else:
+        directions = np.stack(raw_dirs, axis=1)
+    return BatchFits(
+        angles_rad=angles_between(directions),
+        directions=directions,
+        used=used,
+        factors=factors,
+        slopes_raw=np.stack(slopes, axis=1),
+        sxx=np.stack(sxx, axis=1),
+        scatter_raw=np.stack(scatter, axis=1),
+        n_used=np.stack(n_used, axis=1),
+    )
