@@ -12,7 +12,16 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
 
 from drivers.config import BusConfig, EncodersConfig, SensorsConfig, StageConfig
 from orthod.errors import ConfigError
@@ -60,6 +69,14 @@ class SensorBudgetConfig(_Strict):
     linearity_mm: float = Field(0.0, ge=0, description="standard uncertainty of linearity, mm")
 
 
+class EncoderBudgetConfig(_Strict):
+    """Type-B inputs of the encoders (default zero)."""
+
+    resolution_mm: float = Field(
+        0.0, ge=0, description="quantisation step of the encoder readings, mm (uniform)"
+    )
+
+
 class AnalysisConfig(_Strict):
     method: Literal["orthod", "paper"] = Field(
         "orthod",
@@ -69,16 +86,9 @@ class AnalysisConfig(_Strict):
     threshold_deg: float = Field(0.05, gt=0, description="T_abc of the paper's Table 1")
     scale_calibration: Literal["auto", "encoder", "none"] = "auto"
     uncertainty: UncertaintyConfig = Field(default_factory=UncertaintyConfig)
-class EncoderBudgetConfig(_Strict):
-    """Type-B inputs of the encoders (default zero)."""
-
-    resolution_mm: float = Field(
-        0.0, ge=0, description="quantisation step of the encoder readings, mm (uniform)"
-    )
-
-
     artifact: ArtifactConfig = Field(default_factory=ArtifactConfig)
     sensors: SensorBudgetConfig = Field(default_factory=SensorBudgetConfig)
+    encoders: EncoderBudgetConfig = Field(default_factory=EncoderBudgetConfig)
 
     def effective(self) -> AnalysisConfig:
         """The settings actually used: ``method: paper`` fixes the paper's choices."""
@@ -88,12 +98,18 @@ class EncoderBudgetConfig(_Strict):
             update={
                 "outliers": OutlierConfig(method="fixed", threshold_mm=0.02),
                 "scale_calibration": "none",
-    encoders: EncoderBudgetConfig = Field(default_factory=EncoderBudgetConfig)
             }
         )
 
 
 # -- bench ---------------------------------------------------------------------
+KNOWN_DRIVERS = {
+    "sensors": ("hgc-modbus-ai",),
+    "encoders": ("modbus-counter", "dro-ascii"),
+    "stage": ("grbl",),
+}
+
+
 class BenchConfig(_Strict):
     name: str = "bench"
     buses: dict[str, BusConfig] = Field(default_factory=dict)
@@ -102,6 +118,18 @@ class BenchConfig(_Strict):
     stage: StageConfig | None = None
     sim: SimConfig | None = None
     wire_log: str | None = Field(None, description="file recording every frame on every bus")
+
+    @field_validator("sensors", "encoders", "stage", mode="before")
+    @classmethod
+    def _known_driver(cls, v: Any, info: ValidationInfo) -> Any:
+        known = KNOWN_DRIVERS[info.field_name]
+        if isinstance(v, dict) and v.get("driver") not in known:
+            raise PydanticCustomError(
+                "union_tag_invalid",
+                "unknown driver {tag!r} (known: {expected_tags})",
+                {"tag": v.get("driver"), "expected_tags": ", ".join(repr(k) for k in known)},
+            )
+        return v
 
     @model_validator(mode="after")
     def _consistent(self) -> BenchConfig:
@@ -237,34 +265,25 @@ def read_yaml(path: Path) -> tuple[Any, dict]:
 
 
 def format_loc(loc: tuple, data: Any) -> tuple[tuple, str]:
-    """Turn a pydantic error location into a data path, dropping union tags."""
+    """Turn a pydantic error location into the path of the field in the data.
+
+    Pydantic puts labels into locations that are not keys of the file: the
+    tag of a tagged union (the section's ``driver``) and validator names.
+    Walking the data alongside tells them apart.
+    """
     path: list = []
     cur = data
-    for i, part in enumerate(loc):
-        if isinstance(cur, dict):
-            if part in cur:
-                path.append(part)
-                cur = cur[part]
-                continue
-            nxt = loc[i + 1] if i + 1 < len(loc) else None
-            if nxt is not None and (nxt in cur or (isinstance(part, str) and "[" in part)):
-                continue  # a tagged-union or function-validator label, not a key
-            if isinstance(part, str) and ("-" in part or "[" in part) and nxt is not None:
-                continue
-            path.append(part)
-            cur = None
-        elif isinstance(cur, list) and isinstance(part, int) and part < len(cur):
-            path.append(part)
-            cur = cur[part]
-        elif isinstance(part, str) and part.startswith(("function-", "tagged-union")):
+    for part in loc:
+        if isinstance(cur, dict) and part not in cur and part == cur.get("driver"):
+            continue  # tagged-union label
+        if isinstance(part, str) and part.startswith(("function-", "tagged-union[", "union[")):
             continue
-        elif isinstance(cur, list | tuple) and isinstance(part, int):
-            path.append(part)
-            cur = None
+        path.append(part)
+        if isinstance(cur, dict):
+            cur = cur.get(part)
+        elif isinstance(cur, list) and isinstance(part, int) and 0 <= part < len(cur):
+            cur = cur[part]
         else:
-            if cur is None and isinstance(part, str) and ("-" in part or "[" in part):
-                continue
-            path.append(part)
             cur = None
     text = ""
     for part in path:
@@ -289,6 +308,8 @@ def validation_problems(
         elif err["type"] == "union_tag_invalid":
             ctx = err.get("ctx", {})
             reason = f"unknown driver {ctx.get('tag')!r} (known: {ctx.get('expected_tags')})"
+            if path and path[-1] != "driver":
+                text = f"{text}.driver"
         elif reason.startswith("Value error, "):
             reason = reason[len("Value error, ") :]
         full = ".".join(str(p) for p in prefix)

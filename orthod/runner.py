@@ -18,7 +18,8 @@ from drivers.errors import DeviceError
 from orthod.benchbuild import open_bench
 from orthod.config import AnalysisConfig, BenchConfig, LoadedCampaign, resolved_campaign_dict
 from orthod.errors import EstimationError, RunFailed, UserInputError
-from orthod.estimate.analysis import analyze
+from orthod.estimate.analysis import RESULTS_SCHEMA, TrajectorySamples, analyze
+from orthod.estimate.lines import MIN_POINTS
 from orthod.plan import Plan, check_campaign, check_sensor_ranges
 from orthod.sequencer import Progress, RunControl, Sequencer
 from orthod.store import RunStore, read_samples, to_trajectories
@@ -40,7 +41,33 @@ def analyze_run_dir(run_dir: Path, analysis: AnalysisConfig | None = None) -> di
     if analysis is None and data.get("analysis") is not None:
         analysis = AnalysisConfig.model_validate(data["analysis"])
     trajs = to_trajectories(read_samples(run_dir / "samples.csv"))
-    return analyze(trajs, analysis, resolution_mm=_resolution_from_bench(data.get("bench")))
+    return analyze_partial(trajs, analysis, _resolution_from_bench(data.get("bench")))
+
+
+def analyze_partial(
+    trajs: list[TrajectorySamples], analysis: AnalysisConfig | None, resolution_mm: float = 0.0
+) -> dict:
+    """Analyse what there is: a run cut short still yields the lines and angles it has.
+
+    Trajectories with fewer than 3 points are listed under ``incomplete``; with
+    fewer than two lines there is no angle, and the document says why.
+    """
+    usable = [t for t in trajs if len(t.index) >= MIN_POINTS]
+    short = {t.name: len(t.index) for t in trajs if len(t.index) < MIN_POINTS}
+    if len(usable) >= 2:
+        results = analyze(usable, analysis, resolution_mm=resolution_mm)
+    else:
+        results = {
+            "schema": RESULTS_SCHEMA,
+            "lines": {},
+            "angles": {},
+            "orthogonal": False,
+            "verdict": "undecided",
+            "reason": f"{len(usable)} trajectory with 3 or more points; angles need 2",
+        }
+    if short:
+        results["incomplete"] = short
+    return results
 
 
 def analyze_samples_file(path: Path, analysis: AnalysisConfig | None = None) -> dict:
@@ -48,7 +75,7 @@ def analyze_samples_file(path: Path, analysis: AnalysisConfig | None = None) -> 
     path = Path(path)
     if (path.parent / "campaign.yaml").exists() and path.name == "samples.csv":
         return analyze_run_dir(path.parent, analysis)
-    return analyze(to_trajectories(read_samples(path)), analysis)
+    return analyze_partial(to_trajectories(read_samples(path)), analysis)
 
 
 def _resolution_from_bench(bench: dict | None) -> float:

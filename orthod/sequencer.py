@@ -126,14 +126,36 @@ class Sequencer:
         r = self.bench.encoders.read()
         return np.array([r[a] for a in AXES], dtype=float)
 
-    def _move(self, p: PlannedPoint) -> np.ndarray | None:
-        """Move to the target, then correct on the encoders until within tolerance."""
+    def _goto(self, command: np.ndarray) -> None:
+        """Move, taking up backlash: an axis that would reverse first goes
+        ``approach_mm`` past the command and then comes back the usual way."""
         stage = self.bench.stage
-        acq = self.campaign.acquisition
-        target = np.asarray(p.target, dtype=float)
-        stage.move_to(tuple(target))
+        delta = np.sign(command - self._command)
+        reverse = (delta != 0) & (delta == -self._direction)
+        approach = self.campaign.acquisition.approach_mm
+        if reverse.any() and approach > 0:
+            pre = command.copy()
+            pre[reverse] -= approach * self._direction[reverse]
+            for i, axis in enumerate(AXES):
+                lo, hi = stage.travel_mm[axis]
+                pre[i] = min(max(pre[i], lo), hi)
+            stage.move_to(tuple(float(v) for v in pre))
+            self._abort_check()
+            delta = np.sign(command - pre)
+        stage.move_to(tuple(float(v) for v in command))
+        self._abort_check()
+        self._direction = np.where(delta != 0, delta, self._direction)
+        self._command = command.copy()
+
+    def _abort_check(self) -> None:
         if self.control.aborted:
             raise Aborted(self.control.abort_reason)
+
+    def _move(self, p: PlannedPoint) -> np.ndarray | None:
+        """Move to the target, then correct on the encoders until within tolerance."""
+        acq = self.campaign.acquisition
+        target = np.asarray(p.target, dtype=float)
+        self._goto(target)
         enc = self._read_encoders()
         if enc is None or p.index < 0:
             return enc
@@ -151,9 +173,7 @@ class Sequencer:
                 error_mm=err.tolist(),
                 command_mm=command.tolist(),
             )
-            stage.move_to(tuple(command))
-            if self.control.aborted:
-                raise Aborted(self.control.abort_reason)
+            self._goto(command)
             enc = self._read_encoders()
         err = target - enc
         if float(np.max(np.abs(err))) > acq.position_tolerance_mm:
@@ -217,6 +237,8 @@ class Sequencer:
     def run(self) -> str:
         """Acquire every point not yet done. Returns completed | aborted | failed."""
         self._t0 = self.bench.clock.now()
+        self._command = np.asarray(self.bench.stage.position(), dtype=float)
+        self._direction = np.zeros(3)
         total = self.plan.total_points
         done_count = len(self.done)
         wall0 = time.monotonic()
@@ -272,6 +294,7 @@ class Sequencer:
         if self.bench.stage is not None:
             try:
                 self.bench.stage.stop()
+                self.store.event("stage_stopped", device=getattr(self.bench.stage, "name", "stage"))
             except Exception as exc:
                 self.store.event(
                     "fault",

@@ -135,7 +135,10 @@ class BenchModel:
             direction = np.sign(delta)
             lag = np.where(direction != 0, direction, self._last_dir) * (st.backlash_mm / 2)
             self._last_dir = np.where(direction != 0, direction, self._last_dir)
-            scatter = self.rng.normal(0.0, st.positioning_sd_mm, size=3) if dist > 0 else 0.0
+            # Landing scatter grows with the length of the move (lead error, step
+            # loss) and is a small fraction of it for a short correction move.
+            sd = st.positioning_sd_mm * min(1.0, dist / 1.0)
+            scatter = self.rng.normal(0.0, sd, size=3) if dist > 0 else 0.0
             self.actual = tgt - lag + scatter
             self.commanded = tgt
             self.moves += 1
