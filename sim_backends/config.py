@@ -13,6 +13,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from drivers.analog import HGC_MODELS
+from sim_backends.wire.faults import WireFaults
 
 
 class _Strict(BaseModel):
@@ -126,6 +127,9 @@ class SimConfig(_Strict):
     encoders: SimEncoders = Field(default_factory=SimEncoders)
     gauge_block: SimGaugeBlock = Field(default_factory=SimGaugeBlock)
     faults: SimFaults = Field(default_factory=SimFaults)
+    wire_faults: WireFaults | None = Field(
+        None, description="fault injection of the wire-level simulators (orthod simbench)"
+    )
 
     @model_validator(mode="after")
     def _angles_realisable(self) -> SimConfig:

@@ -1,0 +1,263 @@
+"""All wire-level simulators of one simulated bench, and the bench file that reaches them.
+
+:class:`WireBench` builds one :class:`~sim_backends.bench.BenchModel` from a
+``sim:`` mapping and serves it on loopback as real hardware would appear:
+
+- the RS-485 line: analog-input module (sensors A, B, C on channels 0–2)
+  and, unless the encoders are a DRO, the counter module, on one port;
+- the GRBL 1.1 controller on its own port;
+- the DRO box on a third port when ``encoders="dro-ascii"``.
+
+:meth:`WireBench.bench_dict` is the bench file (SPEC §5) of real drivers
+(``hgc-modbus-ai``, ``modbus-counter`` or ``dro-ascii``, ``grbl``) pointed at
+them. Example::
+
+    with WireBench(sim_cfg, name="demo") as wire:
+        bench_yaml = wire.bench_dict()   # buses at socket://127.0.0.1:PORT
+        wire.set_faults(WireFaults(sensors={"drop_probability": 0.05}))
+
+Model time runs on the wall clock scaled by ``sim.time_scale`` (one model
+second per ``time_scale`` wall seconds; 0 makes motion instantaneous and
+every settling time already over by the next request).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from drivers.base import AXES, Clock
+from drivers.config import (
+    BusConfig,
+    DroAsciiConfig,
+    GrblConfig,
+    HgcModbusAiConfig,
+    ModbusCounterConfig,
+)
+from sim_backends.bench import BenchModel
+from sim_backends.config import SimConfig
+from sim_backends.wire.dro import DroEmulator
+from sim_backends.wire.faults import WireFaults
+from sim_backends.wire.grbl import GrblEmulator, GrblSettings
+from sim_backends.wire.modbus import AnalogInputModule, CounterModule, ModbusLineServer
+
+#: model seconds per wall second when time_scale is 0: settling is always over
+_INSTANT_RATE = 1e9
+
+
+class ScaledWallClock(Clock):
+    """Model time = wall time / ``time_scale`` (s), so the model's settling follows motion."""
+
+    def __init__(self, time_scale: float) -> None:
+        self.time_scale = time_scale
+        self._rate = 1.0 / time_scale if time_scale > 0 else _INSTANT_RATE
+        self._t0 = time.monotonic()
+
+    def now(self) -> float:
+        return (time.monotonic() - self._t0) * self._rate
+
+    def sleep(self, seconds: float) -> None:
+        if seconds > 0 and self.time_scale > 0:
+            time.sleep(seconds * self.time_scale)
+
+
+@dataclass(frozen=True)
+class WireOptions:
+    """How the simulated hardware is wired and addressed (the bench file says the same)."""
+
+    encoders: Literal["modbus-counter", "dro-ascii"] = "modbus-counter"
+    sensors_device_id: int = 1
+    sensors_function: Literal[3, 4] = 3
+    encoders_device_id: int = 2
+    encoders_function: Literal[3, 4] = 4
+    word_order: Literal["little", "big"] = "little"
+    counts_per_mm: float | None = None  # default: 1 / sim.encoders.resolution_mm
+    dro_decimals: int | None = None  # default: from the encoder resolution
+    baudrate: int = 115200  # written into the bench file for the RS-485 line
+    timeout_s: float = 0.2
+    retries: int = 2
+    homing_enabled: bool = True  # GRBL powers up locked ([MSG:'$H'|'$X' to unlock])
+    port_base: int | None = None  # rs485, motion, dro at base, base+1, base+2; else free ports
+
+
+class WireBench:
+    """The wire-level simulators of one simulated bench, started and stopped together."""
+
+    def __init__(
+        self,
+        sim: SimConfig,
+        *,
+        name: str = "sim",
+        options: WireOptions | None = None,
+        faults: WireFaults | None = None,
+        host: str = "127.0.0.1",
+    ) -> None:
+        self.sim = sim
+        self.name = name
+        self.options = opts = options or WireOptions()
+        self.host = host
+        self.clock = ScaledWallClock(sim.time_scale)
+        self.model = BenchModel(sim, self.clock)
+        faults = faults or sim.wire_faults or WireFaults()
+        seed = sim.seed if faults.seed is None else faults.seed
+        self.faults = faults
+        base = opts.port_base
+        sensors = sim.sensors
+        self.analog = AnalogInputModule(
+            device_id=opts.sensors_device_id,
+            encoding=sensors.encoding,
+            input_range_v=tuple(sensors.input_range_v),  # type: ignore[arg-type]
+        )
+        self.counts_per_mm = opts.counts_per_mm or round(1.0 / sim.encoders.resolution_mm, 9)
+        self.counter: CounterModule | None = None
+        if sim.encoders.enabled and opts.encoders == "modbus-counter":
+            self.counter = CounterModule(
+                device_id=opts.encoders_device_id,
+                counts_per_mm=self.counts_per_mm,
+                word_order=opts.word_order,
+            )
+        self.rs485 = ModbusLineServer(
+            self.model,
+            analog=self.analog,
+            counter=self.counter,
+            sensor_faults=faults.sensors,
+            encoder_faults=faults.encoders,
+            seed=seed,
+            host=host,
+            port=base or 0,
+        )
+        self.grbl = GrblEmulator(
+            self.model,
+            settings=GrblSettings(homing_enabled=opts.homing_enabled, time_scale=sim.time_scale),
+            faults=faults.grbl,
+            seed=seed,
+            host=host,
+            port=(base + 1) if base else 0,
+        )
+        self.dro: DroEmulator | None = None
+        if sim.encoders.enabled and opts.encoders == "dro-ascii":
+            self.dro = DroEmulator(
+                self.model,
+                decimals=opts.dro_decimals,
+                faults=faults.dro,
+                seed=seed,
+                host=host,
+                port=(base + 2) if base else 0,
+            )
+        self._started = False
+
+    # -- faults ------------------------------------------------------------------
+    def set_faults(self, faults: WireFaults) -> None:
+        """Replace every simulator's faults; effective from the next request."""
+        self.faults = faults
+        self.rs485.sensor_faults = faults.sensors
+        self.rs485.encoder_faults = faults.encoders
+        self.grbl.faults = faults.grbl
+        if self.dro is not None:
+            self.dro.faults = faults.dro
+
+    # -- life cycle --------------------------------------------------------------
+    def start(self) -> WireBench:
+        """Start every simulator; returns once all of them accept connections."""
+        if self._started:
+            return self
+        try:
+            self.rs485.start()
+            self.grbl.start()
+            if self.dro is not None:
+                self.dro.start()
+        except BaseException:
+            self.stop()
+            raise
+        self._started = True
+        return self
+
+    def stop(self) -> None:
+        """Stop every simulator (idempotent); closes their sockets and joins their threads."""
+        for server in (self.dro, self.grbl, self.rs485):
+            if server is not None:
+                server.stop()
+        self._started = False
+
+    def __enter__(self) -> WireBench:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def urls(self) -> dict[str, str]:
+        """Bus name → ``socket://127.0.0.1:PORT`` of each simulator."""
+        out = {"rs485": self.rs485.url, "motion": self.grbl.url}
+        if self.dro is not None:
+            out["dro"] = self.dro.url
+        return out
+
+    # -- the bench file of real drivers -----------------------------------------
+    def bench_dict(self) -> dict[str, Any]:
+        """A bench file (SPEC §5) of real drivers pointed at the running simulators.
+
+        Every section is validated with the drivers' own config models, so a
+        bench that would not load is never handed out.
+        """
+        opts = self.options
+        sim = self.sim
+        buses: dict[str, dict[str, Any]] = {
+            "rs485": {
+                "port": self.rs485.url,
+                "baudrate": opts.baudrate,
+                "parity": "N",
+                "stopbits": 1,
+                "timeout_s": opts.timeout_s,
+                "retries": opts.retries,
+            },
+            "motion": {"port": self.grbl.url, "baudrate": 115200, "timeout_s": 1.0},
+        }
+        sensors = {
+            "driver": "hgc-modbus-ai",
+            "bus": "rs485",
+            "device_id": self.analog.device_id,
+            "function": opts.sensors_function,
+            "encoding": self.analog.encoding,
+            "input_range_v": list(self.analog.input_range_v),
+            "channels": {
+                name: {"channel": ch, "model": sim.sensors.model}
+                for name, ch in self.analog.channels.items()
+            },
+        }
+        encoders: dict[str, Any] | None = None
+        if self.counter is not None:
+            encoders = {
+                "driver": "modbus-counter",
+                "bus": "rs485",
+                "device_id": self.counter.device_id,
+                "function": opts.encoders_function,
+                "word_order": self.counter.word_order,
+                "counts_per_mm": self.counter.counts_per_mm,
+                "channels": {ax: {"register": self.counter.registers[ax]} for ax in AXES},
+            }
+        elif self.dro is not None:
+            buses["dro"] = {"port": self.dro.url, "baudrate": 9600, "timeout_s": 0.5}
+            encoders = {"driver": "dro-ascii", "bus": "dro"}
+        stage = {
+            "driver": "grbl",
+            "bus": "motion",
+            "feed_mm_min": sim.stage.feed_mm_min,
+            "travel_mm": {ax: list(sim.stage.travel_mm[ax]) for ax in AXES},
+            "home_on_start": False,
+        }
+        out: dict[str, Any] = {"name": f"{self.name}-wire", "buses": buses, "sensors": sensors}
+        if encoders is not None:
+            out["encoders"] = encoders
+        out["stage"] = stage
+        for bus in buses.values():
+            BusConfig.model_validate(bus)
+        HgcModbusAiConfig.model_validate(sensors)
+        if encoders is not None:
+            model = (
+                ModbusCounterConfig if encoders["driver"] == "modbus-counter" else DroAsciiConfig
+            )
+            model.model_validate(encoders)
+        GrblConfig.model_validate(stage)
+        return out
