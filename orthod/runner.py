@@ -22,7 +22,7 @@ from orthod.estimate.analysis import RESULTS_SCHEMA, TrajectorySamples, analyze
 from orthod.estimate.lines import MIN_POINTS
 from orthod.plan import Plan, check_campaign, check_sensor_ranges
 from orthod.sequencer import Progress, RunControl, Sequencer
-from orthod.store import RunStore, read_samples, to_trajectories
+from orthod.store import RunStore, atomic_write_text, read_samples, to_trajectories
 
 
 @dataclass
@@ -136,8 +136,13 @@ def execute(
     wire_log: str | None = None,
     bench: Bench | None = None,
     interrupted_status: str = "interrupted",
+    run_dir: Path | None = None,
 ) -> RunOutcome:
-    """Run (or resume) a campaign. Raises UserInputError before anything moves."""
+    """Run (or resume) a campaign. Raises UserInputError before anything moves.
+
+    ``run_dir``: a new, empty directory the caller reserved (the daemon names a
+    run before it starts); used instead of creating one under ``output_dir``.
+    """
     campaign = loaded.campaign
     plan = plan_or_raise(loaded)
     resolved = resolved_campaign_dict(loaded)
@@ -155,6 +160,10 @@ def execute(
         store = RunStore(resume_dir)
         store.open(truncate_to_rows=0)
         done = {(s.trajectory, s.index) for s in read_samples(store.samples_path)}
+    elif run_dir is not None:
+        store = RunStore(Path(run_dir))
+        atomic_write_text(store.path / "campaign.yaml", yaml.safe_dump(resolved, sort_keys=False))
+        store.open(truncate_to_rows=None)
     else:
         out = output_dir if output_dir is not None else Path(campaign.output.dir)
         store = RunStore.create(out, campaign.name, resolved)
