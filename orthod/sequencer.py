@@ -167,6 +167,7 @@ class Sequencer:
             command = command + err
             self.store.event(
                 "correction",
+                durable=False,
                 trajectory=p.trajectory,
                 index=p.index,
                 attempt=attempt,

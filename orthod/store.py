@@ -120,6 +120,7 @@ class RunStore:
         self.results_path = self.path / "results.json"
         self._samples: io.TextIOWrapper | None = None
         self._events: io.TextIOWrapper | None = None
+        self._events_dirty = False
         self.listeners: list = []  # callables(event dict), e.g. the daemon's SSE feed
 
     @classmethod
@@ -140,14 +141,27 @@ class RunStore:
         self._events = open(self.events_path, "a", encoding="utf-8")  # noqa: SIM115
 
     def append_sample(self, sample: Sample) -> None:
-        assert self._samples is not None
+        """The point is complete: its row, and every event before it, reach the disk."""
+        assert self._samples is not None and self._events is not None
+        if self._events_dirty:
+            self._events.flush()
+            os.fsync(self._events.fileno())
+            self._events_dirty = False
         fsync_write(self._samples, sample.row())
 
-    def event(self, kind: str, **fields: Any) -> dict:
+    def event(self, kind: str, *, durable: bool = True, **fields: Any) -> dict:
+        """Append one event. ``durable=False`` (events inside a point, such as
+        corrections) defers the fsync to the point's completion."""
         assert self._events is not None
         record = {"t": datetime.now(UTC).isoformat(timespec="milliseconds"), "event": kind}
         record.update(fields)
-        fsync_write(self._events, dumps_json(record) + "\n")
+        if durable:
+            fsync_write(self._events, dumps_json(record) + "\n")
+            self._events_dirty = False
+        else:
+            self._events.write(dumps_json(record) + "\n")
+            self._events.flush()
+            self._events_dirty = True
         for listener in list(self.listeners):
             try:
                 listener(record)
