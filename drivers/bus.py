@@ -17,6 +17,7 @@ polling it costs a millisecond per byte.
 from __future__ import annotations
 
 import contextlib
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -26,6 +27,7 @@ from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 import serial
+from serial.urlhandler import protocol_socket
 
 from drivers.errors import DeviceError, DeviceTimeout, TransportError
 
@@ -100,6 +102,24 @@ def annotate(err: DeviceError, *, device: str = "", bus: str = "", request: str 
     err.bus = err.bus or bus
     err.request = err.request or request
     err.args = (err._compose(),)
+
+
+def _close_port(ser: Transport) -> None:
+    """Close a port; a ``socket://`` one without pyserial's 0.3 s sleep.
+
+    pyserial's socket handler sleeps 0.3 s after closing "in case of quick
+    reconnects"; our simulators accept the next client at once, and a bench
+    of three buses would otherwise take a second to close.
+    """
+    sock = getattr(ser, "_socket", None)
+    if isinstance(ser, protocol_socket.Serial) and sock is not None:
+        with contextlib.suppress(OSError):
+            sock.shutdown(socket.SHUT_RDWR)
+        sock.close()
+        ser._socket = None
+        ser.is_open = False
+        return
+    ser.close()
 
 
 class Bus:
@@ -188,7 +208,7 @@ class Bus:
         if ser is not None and not self._injected:
             # closing must not mask the error that brought us here
             with contextlib.suppress(Exception):
-                ser.close()
+                _close_port(ser)
 
     @property
     def is_open(self) -> bool:

@@ -232,7 +232,7 @@ def test_target_outside_travel_sends_nothing() -> None:
 def test_move_that_never_ends_times_out_by_its_length_not_the_bus() -> None:
     # 6 mm at 600 mm/min: 0.6 s × 1.5 + 5 s = 5.9 s of polling at 0.1 s
     polls = [(b"?", status("Run", 1, 0, 0))] * 60
-    stage, fake, clock = connected(
+    stage, _fake, clock = connected(
         [
             (b"?", status("Idle", 0, 0, 0)),
             (b"G53 G1 X6.0000 Y0.0000 Z0.0000 F600\n", b"ok\r\n"),

@@ -1,0 +1,103 @@
+"""Build a hardware bench from its bench file: one :class:`Bus` per named bus, then the devices.
+
+Devices that name the same bus share one owner (and so one lock and one
+port), as the analog-input and counter modules share one RS-485 line.
+Nothing moves and nothing is unlocked here: the stage's ports are opened,
+the stage itself connects (banner, unlock or home) on its first move.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+from drivers.base import Bench
+from drivers.bus import DEFAULT_BAUDRATE, GRBL_BAUDRATE, Bus, WireLog
+from drivers.config import BusConfig, DroAsciiConfig, ModbusCounterConfig
+from drivers.counter import ModbusCounter
+from drivers.dro import DroAscii
+from drivers.grbl import GrblStage
+from drivers.hgc import HgcModbusAi
+
+if TYPE_CHECKING:  # orthod imports drivers, never the reverse at run time
+    from orthod.config import BenchConfig
+
+
+def make_bus(
+    name: str,
+    cfg: BusConfig,
+    *,
+    grbl: bool = False,
+    wire_log: WireLog | None = None,
+    on_retry: Callable[[dict[str, Any]], None] | None = None,
+) -> Bus:
+    """A bus owner from its bench-file settings (defaults: 9600 baud, 115200 on a GRBL bus)."""
+    baudrate = cfg.baudrate or (GRBL_BAUDRATE if grbl else DEFAULT_BAUDRATE)
+    return Bus(
+        name,
+        cfg.port,
+        baudrate=baudrate,
+        parity=cfg.parity,
+        stopbits=cfg.stopbits,
+        timeout_s=cfg.timeout_s,
+        retries=cfg.retries,
+        wire_log=wire_log,
+        on_retry=on_retry,
+    )
+
+
+def open_hardware_bench(
+    cfg: BenchConfig,
+    *,
+    wire_log: str | None = None,
+    on_retry: Callable[[dict[str, Any]], None] | None = None,
+) -> Bench:
+    """Open the ports of a real bench and build its devices; ``Bench.close`` closes them.
+
+    ``wire_log`` (a file path; else the bench's ``wire_log`` setting) records
+    every frame of every bus. ``on_retry`` receives one dict per retried
+    request (see :class:`drivers.bus.Bus`). Raises TransportError naming the
+    bus and port when a port cannot be opened; ports opened until then are
+    closed again.
+    """
+    log_path = wire_log or cfg.wire_log
+    log = WireLog(log_path) if log_path else None
+    grbl_buses = {cfg.stage.bus} if cfg.stage is not None and cfg.stage.driver == "grbl" else set()
+    used = {s.bus for s in (cfg.sensors, cfg.encoders, cfg.stage) if s is not None}
+    buses: dict[str, Bus] = {}
+
+    def close_all() -> None:
+        for bus in buses.values():
+            bus.close()
+        if log is not None:
+            log.close()
+
+    try:
+        for name in sorted(used):
+            bus = make_bus(
+                name, cfg.buses[name], grbl=name in grbl_buses, wire_log=log, on_retry=on_retry
+            )
+            buses[name] = bus
+            bus.open()
+        sensors = encoders = stage = None
+        resolution = 0.0
+        if cfg.sensors is not None:
+            sensors = HgcModbusAi.from_config(cfg.sensors, buses[cfg.sensors.bus])
+            resolution = sensors.resolution_mm
+        if isinstance(cfg.encoders, ModbusCounterConfig):
+            encoders = ModbusCounter.from_config(cfg.encoders, buses[cfg.encoders.bus])
+        elif isinstance(cfg.encoders, DroAsciiConfig):
+            encoders = DroAscii.from_config(cfg.encoders, buses[cfg.encoders.bus])
+        if cfg.stage is not None:
+            stage = GrblStage.from_config(cfg.stage, buses[cfg.stage.bus])
+    except BaseException:
+        close_all()
+        raise
+    return Bench(
+        name=cfg.name,
+        sensors=sensors,
+        encoders=encoders,
+        stage=stage,
+        sensor_resolution_mm=resolution,
+        closers=[close_all],
+    )

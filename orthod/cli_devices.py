@@ -1,0 +1,198 @@
+"""``orthod devices``: commissioning commands on one bench (SPEC §4).
+
+- ``read BENCH.yaml [--json]``: one reading of every sensor and encoder and
+  the stage position. Reading never unlocks or moves the stage.
+- ``move BENCH.yaml --to X,Y,Z [--json]``: an open-loop move in machine
+  coordinates; returns when the controller reports Idle at the target, then
+  prints the readings (no correction on them).
+- ``home BENCH.yaml``: the stage's homing cycle, then the readings.
+
+JSON (``--json``, only JSON on stdout): ``{"sensors": {"a": mm, …},
+"encoders": {"x": mm, …}, "stage": {"x": mm, …}}``, a section the bench lacks
+left out; a sensor out of range reads ``null``, the JSON is still printed and
+the command exits 1 naming it on stderr. Exit 2: bad bench file or
+arguments, a target outside travel (naming axis and limit); exit 1: a
+hardware error (naming the device); 130: interrupted (the stage is stopped).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from drivers.base import AXES, Bench
+from drivers.errors import DeviceError, SensorOutOfRange, TravelLimitError
+
+devices_app = typer.Typer(
+    name="devices",
+    help="Read the sensors, encoders and stage of a bench; move or home the stage.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+BenchArg = Annotated[Path, typer.Argument(help="bench YAML file")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="print the readings as JSON only")]
+WireLogOpt = Annotated[
+    Path | None, typer.Option("--wire-log", help="record every bus frame in hex to FILE")
+]
+
+
+def _err(msg: str) -> None:
+    typer.echo(msg, err=True)
+
+
+def _open(bench_file: Path, wire_log: Path | None) -> Bench:
+    """Load and open the bench; bad files exit 2, unopenable hardware exits 1."""
+    from orthod.benchbuild import open_bench
+    from orthod.config import load_bench
+    from orthod.errors import OrthodError
+
+    try:
+        cfg = load_bench(bench_file)
+    except OrthodError as exc:
+        _err(f"error: {exc}")
+        raise typer.Exit(exc.exit_code) from None
+    try:
+        return open_bench(cfg, wire_log=str(wire_log) if wire_log else None)
+    except DeviceError as exc:
+        _err(f"error: {exc}")
+        raise typer.Exit(1) from None
+
+
+def read_bench(bench: Bench) -> tuple[dict[str, Any], list[str]]:
+    """One reading of everything the bench has; (document, out-of-range messages).
+
+    Hardware errors other than a sensor out of range propagate.
+    """
+    doc: dict[str, Any] = {}
+    problems: list[str] = []
+    if bench.sensors is not None:
+        try:
+            doc["sensors"] = bench.sensors.read()
+        except SensorOutOfRange as exc:
+            readings = getattr(exc, "readings", None)
+            if readings is None:
+                # A device that names only the first sensor out of range: the
+                # others are unknown, and an unknown reading is null, not a guess.
+                readings = dict.fromkeys(bench.sensors.names)
+            doc["sensors"] = dict(readings)
+            problems.append(str(exc))
+    if bench.encoders is not None:
+        doc["encoders"] = bench.encoders.read()
+    if bench.stage is not None:
+        doc["stage"] = dict(zip(AXES, bench.stage.position(), strict=True))
+    return doc, problems
+
+
+def _fmt(value: float | None) -> str:
+    return "   —(out of range)" if value is None else f"{value:+12.4f} mm"
+
+
+def _print(doc: dict[str, Any], as_json: bool) -> None:
+    if as_json:
+        typer.echo(json.dumps(doc))
+        return
+    titles = {"sensors": "sensors", "encoders": "encoders", "stage": "stage (GRBL MPos)"}
+    for section, title in titles.items():
+        if section in doc:
+            typer.echo(f"{title}:")
+            for name, value in doc[section].items():
+                typer.echo(f"  {name}  {_fmt(value)}")
+
+
+def _finish(bench: Bench, as_json: bool) -> None:
+    """Read, print, and exit 1 naming any sensor out of range."""
+    doc, problems = read_bench(bench)
+    _print(doc, as_json)
+    for problem in problems:
+        _err(f"error: {problem}")
+    if problems:
+        raise typer.Exit(1)
+
+
+def _parse_target(text: str) -> tuple[float, float, float]:
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        _err(f"error: --to: expected three numbers X,Y,Z in mm, got {text!r}")
+        raise typer.Exit(2)
+    return values  # type: ignore[return-value]
+
+
+def _run(bench_file: Path, wire_log: Path | None, action) -> None:
+    """Open the bench, run ``action(bench)``, map device errors to exit codes."""
+    bench = _open(bench_file, wire_log)
+    try:
+        action(bench)
+    except TravelLimitError as exc:
+        _err(f"error: {exc} (nothing was sent to the stage)")
+        raise typer.Exit(2) from None
+    except DeviceError as exc:
+        _err(f"error: {exc}")
+        raise typer.Exit(1) from None
+    except KeyboardInterrupt:
+        if bench.stage is not None:
+            try:
+                bench.stage.stop()
+                _err("interrupted: stage stopped (feed hold + reset)")
+            except DeviceError as exc:
+                _err(f"interrupted: stopping the stage failed too: {exc}")
+        else:
+            _err("interrupted")
+        raise typer.Exit(130) from None
+    finally:
+        bench.close()
+
+
+@devices_app.command("read")
+def read_cmd(bench_file: BenchArg, as_json: JsonOpt = False, wire_log: WireLogOpt = None) -> None:
+    """One reading of every sensor and encoder and the stage position (nothing moves)."""
+    _run(bench_file, wire_log, lambda bench: _finish(bench, as_json))
+
+
+@devices_app.command("move")
+def move_cmd(
+    bench_file: BenchArg,
+    to: Annotated[str, typer.Option("--to", help="target X,Y,Z in mm (machine coordinates)")],
+    as_json: JsonOpt = False,
+    wire_log: WireLogOpt = None,
+) -> None:
+    """Move the stage open loop to X,Y,Z (mm); print the readings once Idle at the target."""
+    target = _parse_target(to)
+
+    def action(bench: Bench) -> None:
+        if bench.stage is None:
+            _err(f"error: {bench_file}: stage: the bench has no stage to move")
+            raise typer.Exit(2)
+        bench.stage.check_target(target)  # refused before anything is sent
+        bench.stage.connect()
+        bench.stage.move_to(target)
+        if not as_json:
+            _err("at target ({:.4f}, {:.4f}, {:.4f}) mm".format(*target))
+        _finish(bench, as_json)
+
+    _run(bench_file, wire_log, action)
+
+
+@devices_app.command("home")
+def home_cmd(bench_file: BenchArg, as_json: JsonOpt = False, wire_log: WireLogOpt = None) -> None:
+    """Run the stage's homing cycle; print the readings when it is done."""
+
+    def action(bench: Bench) -> None:
+        if bench.stage is None:
+            _err(f"error: {bench_file}: stage: the bench has no stage to home")
+            raise typer.Exit(2)
+        bench.stage.home()
+        if not as_json:
+            _err("homed")
+        _finish(bench, as_json)
+
+    _run(bench_file, wire_log, action)
