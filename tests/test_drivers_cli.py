@@ -268,3 +268,13 @@ def test_sim_bench_read_and_move(tmp_path, capsys) -> None:
     assert doc["encoders"]["x"] == pytest.approx(26.0, abs=0.01)
     code, _, err = run_cli(["move", str(bench), "--to", "26,25,51"], capsys)
     assert code == 2 and "z=51.0000" in err
+
+
+def test_hardware_example_bench_file_is_valid() -> None:
+    from orthod.config import load_bench
+
+    cfg = load_bench(Path(__file__).parent.parent / "configs" / "bench-hardware-example.yaml")
+    assert cfg.sensors is not None and cfg.encoders is not None and cfg.stage is not None
+    assert cfg.sensors.channels["b"].scale().mm_per_volt == 6.0
+    assert cfg.encoders.counts_per_mm == 10000
+    assert cfg.buses["motion"].baudrate == 115200
