@@ -213,8 +213,9 @@ class GrblEmulator(SocketLine):
         with self._lock:
             state = self.state_name()
             pos = self._position_now()
-            moving = state in ("Run", "Jog", "Home") and self._current is not None
-            feed = self._current.feed_mm_min if moving and self._current is not None else 0.0
+            block = self._current or (self._planner[0] if self._planner else None)
+            moving = state in ("Run", "Jog", "Home") and block is not None
+            feed = block.feed_mm_min if moving and block is not None else 0.0
         mpos = ",".join(f"{v:.3f}" for v in pos)
         return f"<{state}|MPos:{mpos}|FS:{feed:.0f},0>"
 
@@ -392,8 +393,8 @@ class GrblEmulator(SocketLine):
                             buf.clear()
                         continue
                     if byte in (0x0A, 0x0D):
-                        if not buf and byte == 0x0A:
-                            continue  # the LF of a CR LF pair
+                        # Like GRBL, CR and LF each end a line: CR LF is two lines
+                        # (the second empty, answered ok).
                         text = buf.decode("ascii", "replace")
                         buf.clear()
                         on_this_link += 1
