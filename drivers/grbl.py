@@ -196,7 +196,7 @@ class GrblStage(Stage):
         home_on_start: bool = False,
         name: str = "stage",
         clock: Clock | None = None,
-        banner_timeout_s: float = 5.0,
+        banner_timeout_s: float | None = None,
         poll_interval_s: float = 0.05,
         home_timeout_s: float | None = None,
     ) -> None:
@@ -206,6 +206,12 @@ class GrblStage(Stage):
         self.home_on_start = home_on_start
         self.name = name
         self.clock = clock or Clock()
+        if banner_timeout_s is None:
+            # A board on a local serial port (or rfc2217, which carries DTR) may
+            # reset on open and boot for seconds: 5 s (SPEC §5). Over a raw socket
+            # nothing resets it; a banner sent at connect may have been discarded by
+            # pyserial's open, so ask for one (soft reset) sooner.
+            banner_timeout_s = 0.5 if bus.port.startswith("socket://") else 5.0
         self.banner_timeout_s = banner_timeout_s
         self.poll_interval_s = poll_interval_s
         if home_timeout_s is None:
@@ -219,6 +225,7 @@ class GrblStage(Stage):
         self._attached = False
         self._ready = False
         self._locked = False
+        self._needs_reset = False  # a critical alarm: GRBL ignores all but a soft reset
         self._wco: Vec3 | None = None
         self._alarm: GrblLine | None = None
         # An alarm raised to the caller stays latched: no automatic unlock by the
@@ -256,12 +263,16 @@ class GrblStage(Stage):
             self._ready = False
         elif line.kind == "message":
             self.messages.append(text)
-            if "'$H'|'$X' to unlock" in text or text.startswith("[MSG:Reset to continue"):
+            if "'$H'|'$X' to unlock" in text:
                 self._locked = True
                 self._ready = False
+            elif text.startswith("[MSG:Reset to continue"):
+                self._needs_reset = self._locked = True
+                self._ready = False
         elif line.kind == "banner":
-            # A reset happened (ours, or the board's): modes and lock state are gone.
+            # A reset happened (ours, or the board's): modes are gone.
             self._ready = False
+            self._needs_reset = False
         elif line.kind == "status":
             self.last_status = parse_status(text)
             if self.last_status.wco is not None:
@@ -358,20 +369,35 @@ class GrblStage(Stage):
                 )
         self._attached = True
 
+    def _fresh_status(self) -> GrblStatus:
+        """A status report, after the soft reset a critical alarm (hard/soft limit) requires."""
+        status = self.query_status()
+        if self._needs_reset:
+            # In a critical alarm GRBL acts on nothing but real-time bytes.
+            self.bus.write(SOFT_RESET, device=self.name, note="soft reset: critical alarm")
+            if not self._wait_banner(self.banner_timeout_s):
+                raise DeviceTimeout(
+                    "no banner after the soft reset a critical alarm requires",
+                    device=self.name,
+                    bus=self.bus.name,
+                )
+            status = self.query_status()
+        return status
+
     def connect(self) -> None:
         """Bring GRBL to accept moves: unlock ($X) or home ($H), then ``G90 G21``."""
+        if self.home_on_start:
+            self.home()
+            return
         self._attach()
         self._stop.clear()
         self._latched = None
         # A fresh status report also reads what was pushed since (a reset's
         # banner and its unlock message), so the lock state below is current.
-        status = self.query_status()
+        status = self._fresh_status()
         # An alarm pushed at start-up (homing required, reset in motion) is a
         # lock to clear here, not a failure of this call.
         self._alarm = None
-        if self.home_on_start:
-            self.home()
-            return
         if self._locked or status.state == "Alarm":
             self._command("$X")
             self._locked = False
@@ -382,6 +408,7 @@ class GrblStage(Stage):
         """Run GRBL's homing cycle ($H); blocks until it reports ``ok`` (home_timeout_s)."""
         self._attach()
         self._stop.clear()
+        self._fresh_status()
         self._alarm = self._latched = None
         self._command("$H", timeout_s=self.home_timeout_s)
         self._locked = False

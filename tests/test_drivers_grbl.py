@@ -295,3 +295,24 @@ def test_stop_from_another_thread_ends_a_move() -> None:
     ]
     stage.move_to((2.0, 0.0, 0.0))
     fake.assert_done()
+
+
+def test_critical_alarm_needs_soft_reset_before_unlock() -> None:
+    stage, fake, _ = stage_with(
+        [
+            (b"", BANNER + b"ALARM:2\r\n[MSG:Reset to continue]\r\n"),
+            (b"?", status("Alarm", 0, 0, 0)),
+            (b"\x18", BANNER + LOCKED),
+            (b"?", status("Alarm", 0, 0, 0)),
+            (b"$X\n", b"ok\r\n"),
+            (b"G90 G21\n", b"ok\r\n"),
+        ]
+    )
+    stage.connect()
+    fake.assert_done()
+
+
+def test_banner_wait_is_shorter_over_a_socket_than_on_a_serial_port() -> None:
+    sock = GrblStage(Bus("m", "socket://127.0.0.1:1"), travel_mm=TRAVEL)
+    uart = GrblStage(Bus("m", "/dev/ttyACM0"), travel_mm=TRAVEL)
+    assert (sock.banner_timeout_s, uart.banner_timeout_s) == (0.5, 5.0)
