@@ -107,22 +107,42 @@ def plan_or_raise(loaded: LoadedCampaign) -> Plan:
     return plan
 
 
-def _preflight_hardware(bench: Bench, plan: Plan, store: RunStore) -> list[str]:
-    """Predict sensor readings from a first reading at the first point (nominal geometry:
-    sensor a follows x, b y, c z)."""
+def sensor_half_ranges_mm(cfg: BenchConfig) -> dict[str, float]:
+    """Half the measuring range of each sensor, mm (the 0–5 V output spans ±R)."""
+    from drivers.analog import FULL_SCALE_V, HGC_MODELS
+
+    if cfg.sim is not None:
+        half = HGC_MODELS[cfg.sim.sensors.model][1]
+        return dict.fromkeys("abc", half)
+    return {
+        name: abs(ch.scale().mm_per_volt) * FULL_SCALE_V / 2
+        for name, ch in cfg.sensors.channels.items()
+    }
+
+
+def _preflight_hardware(
+    bench: Bench, bench_cfg: BenchConfig, plan: Plan, store: RunStore
+) -> list[str]:
+    """Predict every point's sensor readings from a first reading at the first point.
+
+    Nominal geometry: sensor a follows x, b y, c z, one mm per mm, each
+    growing as the stage moves + (a reading's sign follows the face, so
+    either sign of motion is taken as the worse of the two).
+    """
     first = plan.trajectories[0].points[0]
     bench.stage.move_to(first.target)
     r0 = bench.sensors.read()
     base = np.array([r0["a"], r0["b"], r0["c"]])
     p0 = np.asarray(first.target)
-    half = None
-    cfg = getattr(bench, "sensor_half_range_mm", None)
-    if cfg:
-        half = float(cfg)
     store.event("preflight_reading", readings_mm=base.tolist(), at_mm=list(first.target))
-    if half is None:
-        return []
-    return check_sensor_ranges(plan, lambda q: base + (np.asarray(q) - p0), half)
+    half = min(sensor_half_ranges_mm(bench_cfg).values())
+
+    def predict(q: tuple[float, float, float]) -> np.ndarray:
+        delta = np.asarray(q) - p0
+        plus, minus = base + delta, base - delta
+        return np.where(np.abs(plus) > np.abs(minus), plus, minus)
+
+    return check_sensor_ranges(plan, predict, half)
 
 
 def execute(
@@ -192,7 +212,7 @@ def execute(
             estimated_duration_s=plan.duration_s,
         )
         if loaded.bench.sim is None and not done:
-            problems = _preflight_hardware(bench, plan, store)
+            problems = _preflight_hardware(bench, loaded.bench, plan, store)
             if problems:
                 store.event("stop", status="failed", reason="sensor range check failed")
                 raise UserInputError("sensor range check failed:\n  " + "\n  ".join(problems))

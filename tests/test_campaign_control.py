@@ -185,3 +185,74 @@ def test_closed_loop_brings_each_point_within_tolerance(workdir):
     ]
     assert corrections, "4 µm landing scatter must need corrections"
     assert all(c["attempt"] <= 5 for c in corrections)
+
+
+def test_pause_holds_between_points_and_resume_continues(workdir):
+    import threading
+
+    from orthod.plan import build_plan
+    from orthod.sequencer import RunControl, Sequencer
+    from orthod.store import RunStore
+
+    loaded = load_campaign(_campaign(workdir))
+    bench = build_sim_bench("t", loaded.bench.sim)
+    store = RunStore.create(workdir / "runs", "pause", {"name": "pause"})
+    control = RunControl()
+
+    def progress(p):
+        if p.done == 10:
+            control.pause()
+
+    seq = Sequencer(
+        bench, loaded.campaign, build_plan(loaded.campaign), store, control, progress=progress
+    )
+    result: list[str] = []
+    worker = threading.Thread(target=lambda: result.append(seq.run()))
+    worker.start()
+    deadline = time.monotonic() + 10
+    while not any(e["event"] == "pause" for e in read_events(store.events_path)):
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    moves = bench.sim_model.moves
+    time.sleep(0.2)
+    assert len(read_samples(store.samples_path)) == 10
+    assert bench.sim_model.moves == moves, "a paused run must not move the stage"
+    control.resume()
+    worker.join(10)
+    store.close()
+    assert result == ["completed"]
+    assert len(read_samples(store.samples_path)) == 75
+    kinds = [e["event"] for e in read_events(store.events_path)]
+    assert kinds.index("pause") < kinds.index("resume")
+
+
+def test_abort_while_paused_stops_and_keeps_the_points(workdir):
+    import threading
+
+    from orthod.plan import build_plan
+    from orthod.sequencer import RunControl, Sequencer
+    from orthod.store import RunStore
+
+    loaded = load_campaign(_campaign(workdir))
+    bench = build_sim_bench("t", loaded.bench.sim)
+    store = RunStore.create(workdir / "runs", "abort", {"name": "abort"})
+    control = RunControl()
+    seq = Sequencer(
+        bench,
+        loaded.campaign,
+        build_plan(loaded.campaign),
+        store,
+        control,
+        progress=lambda p: control.pause() if p.done == 30 else None,
+    )
+    result: list[str] = []
+    worker = threading.Thread(target=lambda: result.append(seq.run()))
+    worker.start()
+    while not control.paused:
+        time.sleep(0.005)
+    control.abort("operator abort")
+    worker.join(10)
+    store.close()
+    assert result == ["aborted"] and seq.failure == "operator abort"
+    assert bench.stage.stopped >= 1
+    assert len(read_samples(store.samples_path)) == 30
