@@ -283,8 +283,9 @@ class Sequencer:
             self.failure = str(exc)
             self._stop_stage()
         except DeviceError as exc:
-            status = "failed"
-            self.failure = str(exc)
+            # a move cut short by our own stop surfaces as a device error
+            status = "aborted" if self.control.aborted else "failed"
+            self.failure = self.control.abort_reason if self.control.aborted else str(exc)
             self._stop_stage()
         except BaseException:
             self._stop_stage()

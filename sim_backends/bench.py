@@ -147,7 +147,14 @@ class BenchModel:
             return duration
 
     def stop(self) -> None:
-        """Motion in the model is instantaneous per move: nothing left to stop."""
+        """The model's state changes at the start of a move; see :meth:`halt`."""
+
+    def halt(self, start: np.ndarray, fraction: float) -> None:
+        """A move was stopped part-way: the carriage stands ``fraction`` of the way."""
+        with self._lock:
+            f = min(max(fraction, 0.0), 1.0)
+            self.actual = start + f * (self.actual - start)
+            self.commanded = self.actual.copy()
 
     def block_displacement(self, q: np.ndarray | None = None) -> np.ndarray:
         """World displacement of the block centre for axis coordinates q."""

@@ -12,6 +12,7 @@ import threading
 import time
 
 from drivers.base import AXES, Bench, Clock, DisplacementSensors, LinearEncoders, Stage, Vec3
+from drivers.errors import StageError
 from sim_backends.bench import BenchModel
 from sim_backends.config import SimConfig
 
@@ -63,6 +64,7 @@ class SimStage(Stage):
         self.travel_mm = model.travel
         self.feed_mm_min = model.cfg.stage.feed_mm_min
         self.stopped = 0  # how many times stop() was called (tests and events read it)
+        self._halt = threading.Event()
 
     def connect(self) -> None:
         pass
@@ -72,8 +74,21 @@ class SimStage(Stage):
 
     def move_to(self, target: Vec3) -> None:
         self.check_target(target)
+        self._halt.clear()
+        start = self.model.actual.copy()
         duration = self.model.move(tuple(float(t) for t in target))
-        self.clock.sleep(duration)
+        if getattr(self.clock, "time_scale", 0.0) <= 0:
+            self.clock.sleep(duration)
+            return
+        # In real time a move can be stopped part-way, like feed hold on the controller.
+        elapsed = 0.0
+        while elapsed < duration:
+            step = min(0.01, duration - elapsed)
+            self.clock.sleep(step)
+            elapsed += step
+            if self._halt.is_set():
+                self.model.halt(start, elapsed / duration)
+                raise StageError("motion stopped (feed hold)", device=self.name)
 
     def position(self) -> Vec3:
         c = self.model.commanded
@@ -81,6 +96,7 @@ class SimStage(Stage):
 
     def stop(self) -> None:
         self.stopped += 1
+        self._halt.set()
         self.model.stop()
 
 

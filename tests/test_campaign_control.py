@@ -256,3 +256,23 @@ def test_abort_while_paused_stops_and_keeps_the_points(workdir):
     assert result == ["aborted"] and seq.failure == "operator abort"
     assert bench.stage.stopped >= 1
     assert len(read_samples(store.samples_path)) == 30
+
+
+def test_ctrl_c_stops_a_long_move_at_once(workdir):
+    _bench(workdir, time_scale=1.0)  # the first approach is a 41 mm move: 8 s at 300 mm/min
+    _campaign(workdir)
+    proc = _start_run(workdir)
+    deadline = time.monotonic() + 20
+    while not list(workdir.glob("runs/*/events.jsonl")):
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.02)
+    time.sleep(0.5)
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 130, err
+    assert time.monotonic() - t0 < 2.0, "the stage must stop at once, not finish the move"
+    (run,) = list((workdir / "runs").iterdir())
+    events = read_events(run / "events.jsonl")
+    assert events[-1]["status"] == "interrupted"
+    assert any(e["event"] == "stage_stopped" for e in events)
