@@ -884,8 +884,8 @@ def build_report(run_dir: Path) -> Path:
         for g, sub in subsets:
             title = (
                 f"group {g}: measured points and fitted lines (Q-UVW)"
-                if g != "all" or groups
-                else "measured points and fitted lines (Q-UVW)"
+                if groups
+                else "all trajectories: measured points and fitted lines (Q-UVW)"
             )
             if not residuals:
                 title = title.replace(" and fitted lines", "")
