@@ -6,6 +6,7 @@ validation error naming the field.
 
 from __future__ import annotations
 
+import itertools
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -105,6 +106,17 @@ class ModbusCounterConfig(_Strict):
         missing = {"x", "y", "z"} - set(v)
         if missing:
             raise ValueError(f"encoders x, y and z are all needed (missing {sorted(missing)})")
+        # Each count occupies two registers; overlapping pairs would read one
+        # ruler's high word as another's low word.
+        pairs = sorted((c.first_register, axis) for axis, c in v.items())
+        for (r1, a1), (r2, a2) in itertools.pairwise(pairs):
+            if r2 < r1 + 2:
+                raise ValueError(
+                    f"{a1} (registers {r1}-{r1 + 1}) and {a2} (from {r2}) overlap: "
+                    "each count takes two registers"
+                )
+        if pairs[-1][0] + 2 - pairs[0][0] > 125:
+            raise ValueError("the registers span more than one request can read (125)")
         return v
 
 

@@ -204,3 +204,17 @@ def test_counter_wrap_through_zero_reads_negative_mm() -> None:
     mm = ModbusCounter(bus, {"x": 0, "y": 2, "z": 4}, counts_per_mm=10000).read()
     fake.assert_done()
     assert mm["x"] == pytest.approx(-0.001) and mm["y"] == 0.0 and mm["z"] == pytest.approx(0.001)
+
+
+def test_overlapping_counter_registers_are_refused() -> None:
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match=r"x \(registers 0-1\) and y \(from 1\) overlap"):
+        ModbusCounterConfig.model_validate(
+            {
+                "driver": "modbus-counter",
+                "bus": "rs485",
+                "counts_per_mm": 1000,
+                "channels": {"x": {"register": 0}, "y": {"register": 1}, "z": {"register": 4}},
+            }
+        )
