@@ -178,6 +178,8 @@ class Bus:
         self._timeout_now: float | None = None
         self._last_io = 0.0
         self._rx_buffer = bytearray()  # bytes read past a line end, kept for the next line
+        #: times the port was (re)opened: a device with session state (GRBL) re-attaches
+        self.opens = 1 if transport is not None else 0
         #: stale bytes thrown away before requests (nonzero means a late or unsolicited reply)
         self.dropped_bytes = 0
 
@@ -200,6 +202,7 @@ class Bus:
             raise TransportError(f"cannot open port {self.port}: {exc}", bus=self.name) from None
         self._timeout_now = self.timeout_s
         self._rx_buffer.clear()
+        self.opens += 1
 
     def close(self) -> None:
         """Close the port (idempotent); the wire log is closed by its owner."""

@@ -223,6 +223,7 @@ class GrblStage(Stage):
         self.messages: list[str] = []  # [MSG:…] and other pushed text, for logs
         self.last_status: GrblStatus | None = None
         self._attached = False
+        self._session = 0
         self._ready = False
         self._locked = False
         self._needs_reset = False  # a critical alarm: GRBL ignores all but a soft reset
@@ -353,8 +354,11 @@ class GrblStage(Stage):
 
     def _attach(self) -> None:
         """Open the port and wait for GRBL's banner (opening may reset the board)."""
-        if self._attached:
+        if self._attached and self._session == self.bus.opens:
             return
+        # First use, or the link dropped and the bus reopened it: a new session
+        # (a board that resets on open has forgotten its modes).
+        self._ready = False
         self.bus.open()
         if not self._wait_banner(self.banner_timeout_s):
             # No banner: the board did not reset on open. A soft reset makes it speak.
@@ -368,6 +372,7 @@ class GrblStage(Stage):
                     bus=self.bus.name,
                 )
         self._attached = True
+        self._session = self.bus.opens
 
     def _fresh_status(self) -> GrblStatus:
         """A status report, after the soft reset a critical alarm (hard/soft limit) requires."""
@@ -444,7 +449,7 @@ class GrblStage(Stage):
         self.check_target(target)  # before anything is sent, connect included
         if self._latched is not None:
             raise self._latched
-        if not self._ready:
+        if not self._ready or self._session != self.bus.opens:
             self.connect()
         self._stop.clear()
         start = self._mpos(self.query_status())

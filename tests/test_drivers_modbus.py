@@ -241,3 +241,39 @@ def test_request_over_a_real_socket_reads_whole_frames() -> None:
     bus.close()
     srv.close()
     assert per < 0.005  # pymodbus's own serial client needs ~11 ms here
+
+
+def test_dropped_link_is_reopened_on_retry() -> None:
+    """A simulator (or gateway) that drops the connection: the retry reconnects."""
+    import socket
+    import threading
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(2)
+    port = srv.getsockname()[1]
+    reply = rtu("01 03 06 00 01 00 02 00 03")
+
+    def serve() -> None:
+        conn, _ = srv.accept()
+        conn.recv(64)
+        conn.close()  # drop the link instead of answering
+        conn, _ = srv.accept()
+        got = conn.recv(64)
+        assert got == REQ_FC03_ID1_0_3
+        conn.sendall(reply)
+        conn.recv(64)  # until the client closes
+        conn.close()
+
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    events: list = []
+    bus = Bus(
+        "rs485", f"socket://127.0.0.1:{port}", timeout_s=1.0, retries=2, on_retry=events.append
+    )
+    assert ModbusRtuMaster(bus, 1, name="s").read_registers(3, 0, 3) == [1, 2, 3]
+    bus.close()
+    t.join(5)
+    srv.close()
+    assert bus.opens == 2
+    assert [e["error"] for e in events] == ["TransportError"]
