@@ -52,27 +52,34 @@ def angles_between(d: np.ndarray) -> np.ndarray:
 
 
 def tls(p: np.ndarray, w: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Masked TLS: (centroid (B, 3), unit direction (B, 3) oriented along t, scatter (B,3,3))."""
+    """Masked TLS: (centroid (B, 3), unit direction (B, 3) oriented along t, scatter (B,3,3)).
+
+    The direction is the principal eigenvector of the scatter matrix, found
+    by power iteration started from the regression slope on t: for a line
+    the eigenvalue gap is the travel² over the noise² (≳ 10⁴), so each
+    iteration shrinks the error by that factor and four reach double
+    precision (orders of magnitude faster than a batched eigh).
+    """
     wf = w.astype(float)
     n = wf.sum(axis=-1)
-    c = np.einsum("bn,bnk->bk", wf, p) / n[:, None]
+    c = np.matmul(wf[:, None, :], p)[:, 0, :] / n[:, None]
     rel = (p - c[:, None, :]) * wf[..., None]
-    cov = np.einsum("bni,bnj->bij", rel, rel)
-    _, vecs = np.linalg.eigh(cov)
-    d = vecs[..., -1]
-    along = np.einsum("bnk,bk->bn", rel, d)
+    cov = np.matmul(np.swapaxes(rel, 1, 2), rel)
     tt = np.broadcast_to(t, w.shape)
     tbar = (wf * tt).sum(axis=-1) / n
-    sign = np.sign(np.sum(wf * along * (tt - tbar[:, None]), axis=-1))
-    sign[sign == 0] = 1.0
-    return c, d * sign[:, None], cov
+    tc = (tt - tbar[:, None]) * wf
+    v = np.matmul(tc[:, None, :], rel)[:, 0, :]  # slope direction, oriented along t
+    for _ in range(4):
+        v = np.matmul(cov, v[..., None])[..., 0]
+        v = v / np.sqrt(np.sum(v * v, axis=-1, keepdims=True))
+    return c, v, cov
 
 
 def distances(p: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
     rel = p - c[:, None, :]
-    along = np.einsum("bnk,bk->bn", rel, d)
-    perp = rel - along[..., None] * d[:, None, :]
-    return np.linalg.norm(perp, axis=-1)
+    along = np.matmul(rel, d[..., None])[..., 0]
+    d2 = np.sum(rel * rel, axis=-1) - along * along
+    return np.sqrt(np.maximum(d2, 0.0))
 
 
 def _masked_median(x: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -95,7 +102,9 @@ def reject(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Gross-error rejection per trial, the rules of ``lines.fit_with_rejection``.
 
-    Returns (used (B, N), centroid, direction, scatter) of the final fit.
+    Returns (used (B, N), centroid, direction, scatter) of the final fit. A
+    trial that dropped nothing in a pass is settled (its line and threshold
+    no longer change), so later passes only revisit the trials still open.
     """
     b, n, _ = p.shape
     w = np.ones((b, n), dtype=bool)
@@ -104,31 +113,36 @@ def reject(
         return w, c, d, cov
     budget = min(math.floor(max_fraction * n + 1e-9), n - MIN_POINTS)
     removed = np.zeros(b, dtype=int)
-    rows = np.arange(b)
+    tb = np.broadcast_to(t, (b, n))
+    open_ = np.arange(b)
     for _ in range(budget):
-        dist = distances(p, c, d)
+        if len(open_) == 0:
+            break
+        po, wo = p[open_], w[open_]
+        dist = distances(po, c[open_], d[open_])
         if method == "robust":
-            s = np.sqrt(_masked_median(dist**2, w) / math.log(2.0))
+            s = np.sqrt(_masked_median(dist**2, wo) / math.log(2.0))
             thr = k * np.maximum(s, resolution_mm)
         else:
-            thr = np.full(b, threshold_mm)
-        over = w & (dist > thr[:, None])
-        active = over.any(axis=-1) & (removed < budget)
+            thr = np.full(len(open_), threshold_mm)
+        over = wo & (dist > thr[:, None])
+        active = over.any(axis=-1) & (removed[open_] < budget)
         if not active.any():
             break
         score = np.where(over, dist, -np.inf)
         if method == "robust":
-            drop = np.zeros_like(w)
-            drop[rows, np.argmax(score, axis=-1)] = True
+            drop = np.zeros_like(wo)
+            drop[np.arange(len(open_)), np.argmax(score, axis=-1)] = True
         else:
             order = np.argsort(-score, axis=-1)
             rank = np.empty_like(order)
-            np.put_along_axis(rank, order, np.arange(n)[None, :].repeat(b, 0), axis=-1)
-            drop = over & (rank < (budget - removed)[:, None])
+            np.put_along_axis(rank, order, np.broadcast_to(np.arange(n), order.shape), axis=-1)
+            drop = over & (rank < (budget - removed[open_])[:, None])
         drop &= active[:, None]
-        w &= ~drop
-        removed += drop.sum(axis=-1)
-        c, d, cov = tls(p, w, t)
+        open_ = open_[active]
+        w[open_] &= ~drop[active]
+        removed[open_] += drop[active].sum(axis=-1)
+        c[open_], d[open_], cov[open_] = tls(p[open_], w[open_], tb[open_])
     return w, c, d, cov
 
 
@@ -144,8 +158,9 @@ def gain(
         e = np.broadcast_to(e, p.shape)
         pt = (p - (wf * p).sum(axis=1, keepdims=True) / n[:, None]) * wf
         et = (e - (wf * e).sum(axis=1, keepdims=True) / n[:, None]) * wf
-        a = a + np.einsum("bni,bnj->bij", pt, et)
-        bm = bm + np.einsum("bni,bnj->bij", et, et)
+        et_t = np.swapaxes(et, 1, 2)
+        a = a + np.matmul(np.swapaxes(pt, 1, 2), et)
+        bm = bm + np.matmul(et_t, et)
     return np.swapaxes(np.linalg.solve(bm, np.swapaxes(a, -1, -2)), -1, -2)
 
 
@@ -178,10 +193,10 @@ def analyze_batch(
         nu = wf.sum(axis=-1)
         tc = (tt - ((wf * tt).sum(-1) / nu)[:, None]) * wf
         s = (tc * tc).sum(-1)
-        g = np.einsum("bn,bnk->bk", tc, p - c[:, None, :]) / s[:, None]
+        g = np.matmul(tc[:, None, :], p - c[:, None, :])[:, 0, :] / s[:, None]
         # residual scatter about the line: the covariance minus its along-line part
-        lam = np.einsum("bi,bij,bj->b", d, cov, d)
-        scat = cov - lam[:, None, None] * np.einsum("bi,bj->bij", d, d)
+        lam = np.sum(d * np.matmul(cov, d[..., None])[..., 0], axis=-1)
+        scat = cov - lam[:, None, None] * (d[:, :, None] * d[:, None, :])
         used.append(w)
         raw_dirs.append(d)
         slopes.append(g)
