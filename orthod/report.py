@@ -282,9 +282,21 @@ def _new_figure(w_in: float, h_in: float) -> Any:
 
 
 def _png(fig: Any) -> bytes:
+    """The figure as a 64-colour palette PNG.
+
+    A quarter of the size of matplotlib's RGBA PNG (a Table 4 report of 42
+    figures stays under a megabyte or so, small enough to mail) and no
+    Software/time metadata: the same data gives the same bytes.
+    """
+    from PIL import Image
+
+    fig.canvas.draw()
+    rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
+    img = Image.fromarray(np.ascontiguousarray(rgb)).quantize(
+        colors=64, method=Image.Quantize.FASTOCTREE
+    )
     buf = io.BytesIO()
-    # no Software/time metadata: the same data gives the same bytes
-    fig.savefig(buf, format="png", dpi=_DPI, metadata={"Software": None})
+    img.save(buf, format="png")
     return buf.getvalue()
 
 
