@@ -90,8 +90,17 @@ class SensorOutOfRange(DeviceError):
     Never a number: the reading is refused rather than clipped.
     """
 
-    def __init__(self, message: str, *, sensor: str = "", **kw: str) -> None:
+    def __init__(
+        self,
+        message: str,
+        *,
+        sensor: str = "",
+        readings: dict[str, float | None] | None = None,
+        **kw: str,
+    ) -> None:
         self.sensor = sensor
+        #: mm per sensor, None for those out of range (so callers can show the rest)
+        self.readings = readings
         super().__init__(message, **kw)
 
 

@@ -116,8 +116,8 @@ class HgcModbusAi(DisplacementSensors):
                 f"{detail} out of range (≥ {FULL_SCALE_V:g} V or ADC saturated: "
                 "check the target is within the sensor's range and the sensor is not in alarm)",
                 sensor=bad[0],
+                readings=mm,
                 device=self.name,
             )
-            err.readings = mm  # type: ignore[attr-defined]
             raise err
         return mm  # type: ignore[return-value]

@@ -75,7 +75,7 @@ def read_bench(bench: Bench) -> tuple[dict[str, Any], list[str]]:
         try:
             doc["sensors"] = bench.sensors.read()
         except SensorOutOfRange as exc:
-            readings = getattr(exc, "readings", None)
+            readings = exc.readings
             if readings is None:
                 # A device that names only the first sensor out of range: the
                 # others are unknown, and an unknown reading is null, not a guess.

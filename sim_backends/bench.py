@@ -228,15 +228,21 @@ class BenchModel:
     def raw_to_mm(self, raws: list[int]) -> dict[str, float]:
         """The HG-C path back to mm; out-of-range channels raise, never a number."""
         cfg = self.cfg.sensors
-        out = {}
+        out: dict[str, float | None] = {}
+        bad = []
         for name, raw in zip(SENSOR_NAMES, raws, strict=True):
             volts = raw_to_volts(raw, cfg.encoding, cfg.input_range_v)
             if volts >= FULL_SCALE_V or at_code_limit(raw, cfg.encoding):
-                raise SensorOutOfRange(
-                    f"sensor {name} out of range ({volts:.3f} V)", sensor=name, device="sim-sensors"
-                )
-            out[name] = self.scale.mm(volts)
-        return out
+                out[name] = None
+                bad.append(f"sensor {name} ({volts:.3f} V)")
+            else:
+                out[name] = self.scale.mm(volts)
+        if bad:
+            first = next(k for k, v in out.items() if v is None)
+            raise SensorOutOfRange(
+                f"{', '.join(bad)} out of range", sensor=first, readings=out, device="sim-sensors"
+            )
+        return out  # type: ignore[return-value]
 
     @property
     def sensor_resolution_mm(self) -> float:
