@@ -1,0 +1,93 @@
+"""The paper's Table 4 experiment on the simulated bench: paper method vs orthod.
+
+Six groups of three virtual trajectories on an orthogonal stage, their
+mutual angles 90°, 88.578°, 87.137°, 85.682°, 84.213°, 82.728°; sensors of
+10 µm precision (one read per point), each beam tilted by two angles drawn
+uniformly within ±10°, gauge block rotated within ±1° about each axis,
+25 points × 0.3 mm per trajectory, encoders of 0.1 µm. Every seed is one
+simulated campaign (ray–plane physics of sim_backends.bench, vectorised);
+the paper method (plain TLS, fixed 0.02 mm rejection, no calibration) and
+orthod (robust rejection, encoder-referenced scale calibration) analyse the
+SAME samples. Prints bias ± standard error and RMS error per group and
+pair, their ratio, and checks orthod's |bias| < max(0.005°, 3 SE) and
+RMS ≤ 1.1 × its closed-form u.
+
+    python benchmarks/accuracy.py [--seeds 2000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+from orthod.config import AnalysisConfig
+from orthod.study import MonteCarloStudy, campaign_errors, summarize
+
+GROUPS = (90.0, 88.578, 87.137, 85.682, 84.213, 82.728)
+
+
+def symmetric_directions(angle_deg: float) -> list[list[float]]:
+    """Three unit vectors with every pairwise angle equal to angle_deg (stage coordinates)."""
+    c = math.cos(math.radians(angle_deg))
+    a = math.sqrt(1 - c)
+    b = (math.sqrt(1 + 2 * c) - a) / 3
+    return [[a * (i == j) + b for j in range(3)] for i in range(3)]
+
+
+def group_study(angle: float, seeds: int) -> MonteCarloStudy:
+    dirs = symmetric_directions(angle)
+    return MonteCarloStudy.model_validate(
+        {
+            "study": "monte-carlo",
+            "campaigns": seeds,
+            "stage": {"angles_deg": {"xy": 90, "xz": 90, "yz": 90}},
+            "sensors": {
+                "model": "HG-C1030",
+                "noise_sd_mm": 0.01,
+                "tilt_deg": {"distribution": "uniform", "value": 10},
+            },
+            "gauge_block": {"rotation_deg": {"distribution": "uniform", "value": 1}},
+            "trajectories": [
+                {"name": n, "direction": d, "step_mm": 0.3, "points": 25}
+                for n, d in zip("xyz", dirs, strict=True)
+            ],
+        }
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=2000)
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    ok = True
+    print(
+        f"{args.seeds} simulated campaigns per group; errors in deg (estimate − truth)\n"
+        f"{'group':>8} {'pair':>4} | {'paper bias ± se':>20} {'paper rms':>10} | "
+        f"{'orthod bias ± se':>20} {'orthod rms':>10} {'u (cf)':>8} | {'rms ratio':>9}  check"
+    )
+    for g, angle in enumerate(GROUPS, start=1):
+        st = group_study(angle, args.seeds)
+        seed = 1000 + g
+        paper = summarize(
+            campaign_errors(st, AnalysisConfig(method="paper"), args.seeds, seed), ["x", "y", "z"]
+        )
+        ours = summarize(campaign_errors(st, AnalysisConfig(), args.seeds, seed), ["x", "y", "z"])
+        for pair in ours:
+            p, o = paper[pair], ours[pair]
+            good = abs(o["bias_deg"]) < max(0.005, 3 * o["bias_se_deg"]) and o["rms_deg"] <= (
+                1.1 * o["mean_u_deg"]
+            )
+            ok &= good
+            print(
+                f"{angle:>8.3f} {pair:>4} | {p['bias_deg']:>+10.5f} ± {p['bias_se_deg']:.5f} "
+                f"{p['rms_deg']:>10.5f} | {o['bias_deg']:>+10.5f} ± {o['bias_se_deg']:.5f} "
+                f"{o['rms_deg']:>10.5f} {o['mean_u_deg']:>8.5f} | "
+                f"{p['rms_deg'] / o['rms_deg']:>9.2f}  {'ok' if good else 'FAIL'}"
+            )
+    print(f"{'all groups pass' if ok else 'SOME GROUPS FAIL'}  ({time.perf_counter() - t0:.1f} s)")
+
+
+if __name__ == "__main__":
+    main()
