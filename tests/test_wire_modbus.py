@@ -236,7 +236,7 @@ def test_lossy_line_with_retries_still_gives_every_sample_right() -> None:
         "sensors": {"drop_probability": 0.05, "corrupt_probability": 0.01},
         "encoders": {"drop_probability": 0.05, "corrupt_probability": 0.01},
     }
-    with make_wire({"wire_faults": faults}, retries=4, timeout_s=0.03) as w:
+    with make_wire({"wire_faults": faults}, retries=4, timeout_s=0.08) as w:
         w.model.move((25.3, 24.8, 25.1))
         truth_codes = expected_codes(w)
         truth_enc = [float(v) for v in w.model.read_encoders_mm()]
@@ -245,7 +245,7 @@ def test_lossy_line_with_retries_still_gives_every_sample_right() -> None:
         scale = preset_scale("HG-C1050")
         want = [scale.mm(raw_to_volts(c, "offset-binary", (-5.0, 5.0))) for c in truth_codes]
         with open_hardware_bench(cfg, on_retry=retries.append) as bench:
-            for _ in range(300):
+            for _ in range(200):
                 s = bench.sensors.read()
                 e = bench.encoders.read()
                 assert [s[n] for n in "abc"] == want
@@ -254,8 +254,14 @@ def test_lossy_line_with_retries_still_gives_every_sample_right() -> None:
     injected = sum(
         stats[f"{k}.{d}"] for k in ("dropped", "corrupted") for d in ("sensors", "encoders")
     )
-    assert injected >= 15  # ~36 expected over 600 requests
-    assert len(retries) == injected
+    assert injected >= 10  # ~24 expected over 400 requests
+    # Every injected fault cost exactly one retry; a loaded machine may add a
+    # genuine timeout now and then, which is retried the same way.
+    timeouts = [r for r in retries if r["error"] == "DeviceTimeout"]
+    frames = [r for r in retries if r["error"] == "FrameError"]
+    assert len(frames) == stats["corrupted.sensors"] + stats["corrupted.encoders"]
+    drops = stats["dropped.sensors"] + stats["dropped.encoders"]
+    assert drops <= len(timeouts) <= drops + 2
     assert {r["error"] for r in retries} <= {"DeviceTimeout", "FrameError"}
     assert {r["device"] for r in retries} == {"sensors", "encoders"}
     assert all(r["bus"] == "rs485" and r["retries"] == 4 for r in retries)

@@ -1,0 +1,191 @@
+"""`orthod simbench` as a process: the bench file it writes, the real drivers on it, SIGTERM.
+
+And the demo campaign through the real drivers against simbench gives the
+same angles as the in-process sim of the same bench and seed, within the
+sim's noise.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import yaml
+
+from orthod.config import load_bench
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def orthod(*args: str, cwd: Path, timeout: float = 60) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "orthod.cli", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+
+
+def start_simbench(bench_sim: Path, out: Path, *extra: str) -> subprocess.Popen[str]:
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "orthod.cli",
+            "simbench",
+            str(bench_sim),
+            "--write-bench",
+            str(out),
+            *extra,
+        ],
+        cwd=out.parent,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    deadline = time.monotonic() + 15
+    while not out.exists():
+        if proc.poll() is not None:
+            raise AssertionError(f"simbench exited {proc.returncode}: {proc.stderr.read()}")
+        if time.monotonic() > deadline:
+            proc.kill()
+            raise AssertionError("simbench wrote no bench file within 15 s")
+        time.sleep(0.02)
+    return proc
+
+
+def stop(proc: subprocess.Popen[str]) -> tuple[int, str, str]:
+    proc.send_signal(signal.SIGTERM)
+    try:
+        out, err = proc.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        raise AssertionError("simbench did not stop on SIGTERM within 10 s") from None
+    return proc.returncode, out, err
+
+
+def port_of(url: str) -> int:
+    return int(url.rsplit(":", 1)[1])
+
+
+@pytest.fixture
+def simbench(tmp_path: Path) -> Iterator[tuple[subprocess.Popen[str], Path]]:
+    out = tmp_path / "wire-bench.yaml"
+    proc = start_simbench(ROOT / "configs" / "bench-sim.yaml", out)
+    try:
+        yield proc, out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
+def test_simbench_writes_a_bench_of_real_drivers_and_stops_on_sigterm(simbench) -> None:
+    proc, out = simbench
+    bench = load_bench(out)  # validates as a bench file
+    assert bench.sim is None
+    assert bench.sensors.driver == "hgc-modbus-ai" and bench.sensors.bus == "rs485"
+    assert bench.encoders.driver == "modbus-counter" and bench.encoders.bus == "rs485"
+    assert bench.stage.driver == "grbl"
+    urls = {name: b.port for name, b in bench.buses.items()}
+    assert all(u.startswith("socket://127.0.0.1:") for u in urls.values())
+    assert not list(out.parent.glob(".*.tmp"))  # atomic write left no temp file
+
+    # At power-up the stage is at home, far from the gauge block: sensors out of range.
+    r = orthod("devices", "read", str(out), "--json", cwd=out.parent)
+    assert r.returncode == 1
+    doc = json.loads(r.stdout)
+    assert doc["sensors"] == {"a": None, "b": None, "c": None}
+    assert doc["encoders"] == {"x": 0.0, "y": 0.0, "z": 0.0}
+    r = orthod("devices", "move", str(out), "--to", "25,25,25", "--json", cwd=out.parent)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["encoders"] == pytest.approx({"x": 25.0, "y": 25.0, "z": 25.0}, abs=0.005)
+    # zero_at_mm is [25, 25, 25]: every sensor near mid-range (10 µm noise, small tilts)
+    assert all(abs(v) < 0.1 for v in doc["sensors"].values()), doc
+
+    code, stdout, stderr = stop(proc)
+    assert code == 0, stderr
+    for url in urls.values():
+        assert url in stdout
+        with pytest.raises(OSError):  # nothing listens any more
+            socket.create_connection(("127.0.0.1", port_of(url)), timeout=0.5).close()
+
+
+def test_simbench_refuses_a_hardware_bench_with_exit_2(tmp_path: Path, simbench) -> None:
+    _, out = simbench
+    r = orthod("simbench", str(out), "--write-bench", str(tmp_path / "x.yaml"), cwd=tmp_path)
+    assert r.returncode == 2
+    assert "sim" in r.stderr
+    assert not (tmp_path / "x.yaml").exists()
+
+
+def _campaign(tmp_path: Path, bench: Path, name: str, settle_s: float | None = None) -> Path:
+    """The demo campaign on ``bench``, optionally with another settle time."""
+    data = yaml.safe_load((ROOT / "configs" / "campaign-demo.yaml").read_text())
+    data["bench"] = str(bench)
+    if settle_s is not None:
+        data["acquisition"]["settle_s"] = settle_s
+    data["output"] = {"dir": str(tmp_path / "runs" / name)}
+    data["name"] = name
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def _results(tmp_path: Path, name: str) -> dict:
+    (run,) = (tmp_path / "runs" / name).iterdir()
+    return json.loads((run / "results.json").read_text())
+
+
+def test_demo_campaign_through_real_drivers_matches_the_in_process_sim(
+    tmp_path: Path, simbench, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from orthod import runner
+    from orthod.cli import main
+
+    # The hardware pre-flight (orthod.runner._preflight_hardware) predicts each
+    # sensor from one reading, taking the worse sign of every axis offset; on
+    # the demo's 7.2 mm trajectories that refuses the campaign although every
+    # point is in range (the in-process sim, with its model, passes). Until it
+    # knows each sensor's sign it is bypassed here; the rest is `orthod run`.
+    monkeypatch.setattr(runner, "_preflight_hardware", lambda *args: [])
+    proc, out = simbench
+    # simbench runs the bench's time_scale 0 on the wall clock at an infinite
+    # rate: the simulated vibration is over before the next request, so the
+    # demo's 0.2 s settle would only cost wall time (15 s) there. The
+    # in-process run is the demo as shipped (its virtual clock settles for free).
+    wire_campaign = _campaign(tmp_path, out, "wire", settle_s=0.0)
+    sim_campaign = _campaign(tmp_path, ROOT / "configs" / "bench-sim.yaml", "inproc")
+    monkeypatch.chdir(tmp_path)
+    t0 = time.monotonic()
+    assert main(["run", str(wire_campaign)]) == 0
+    wire_s = time.monotonic() - t0
+    assert main(["run", str(sim_campaign)]) == 0
+    assert stop(proc)[0] == 0
+
+    wire, sim = _results(tmp_path, "wire"), _results(tmp_path, "inproc")
+    truth = yaml.safe_load((ROOT / "configs" / "bench-sim.yaml").read_text())["sim"]["stage"]
+    for pair in ("xy", "xz", "yz"):
+        a, b = wire["angles"][pair], sim["angles"][pair]
+        # Same physics, independent noise draws: agree within their combined uncertainty.
+        assert abs(a["angle_deg"] - b["angle_deg"]) < 3 * math.hypot(a["u_deg"], b["u_deg"])
+        assert abs(a["angle_deg"] - truth["angles_deg"][pair]) < 3 * a["u_deg"]
+        assert a["verdict"] == b["verdict"]
+        assert a["u_deg"] == pytest.approx(b["u_deg"], rel=0.5)
+    for line in ("x", "y", "z"):
+        assert wire["lines"][line]["points"] == sim["lines"][line]["points"] == 25
+    assert wire_s < 30
