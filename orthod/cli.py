@@ -131,13 +131,9 @@ def run(
             typer.echo(dumps_json(outcome.results))
         else:
             typer.echo(format_summary(outcome.results))
-        try:
-            from orthod import report
-
-            report.build_report(outcome.run_dir)
-        except Exception as exc:  # the data and results are safe; say so
-            err(f"warning: report not built: {exc}")
+        _build_report(outcome.run_dir)
         return
+    _build_report(outcome.run_dir)
     if outcome.status == "interrupted":
         err(
             f"interrupted: stage stopped; completed points are in {outcome.run_dir / 'samples.csv'}"
@@ -147,6 +143,16 @@ def run(
     err(f"run {outcome.status}: {outcome.reason}")
     err(f"completed points are kept in {outcome.run_dir / 'samples.csv'}")
     raise typer.Exit(1)
+
+
+def _build_report(run_dir: Path) -> None:
+    """The report of any run, complete or not; a failure here never costs data."""
+    try:
+        from orthod import report
+
+        report.build_report(run_dir)
+    except Exception as exc:  # the samples and results are on disk already
+        err(f"warning: report not built: {exc}")
 
 
 @app.command()

@@ -212,6 +212,16 @@ class CampaignConfig(_Strict):
         dupes = sorted({n for n in names if names.count(n) > 1})
         if dupes:
             raise ValueError(f"trajectory names must be unique (repeated: {', '.join(dupes)})")
+        # Pairs are named by joining two names (SPEC §3): "g1"+"xg2" and "g1x"+"g2" collide.
+        seen: dict[str, tuple[str, str]] = {}
+        for i, a in enumerate(names):
+            for b in names[i + 1 :]:
+                if a + b in seen:
+                    raise ValueError(
+                        f"pair name {a + b!r} is ambiguous: both {seen[a + b]} and {(a, b)}; "
+                        "rename a trajectory"
+                    )
+                seen[a + b] = (a, b)
         return self
 
     def starts(self) -> list[Vec3]:

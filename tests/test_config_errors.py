@@ -140,3 +140,11 @@ def test_schema_prints_json_schema(cli):
     assert "trajectories" in doc["properties"]
     code, _, err = cli("schema", "nonsense")
     assert code == 2 and "nonsense" in err
+
+
+def test_ambiguous_pair_names_are_refused(workdir, cli):
+    text = DEMO.replace("name: x,", "name: g1,").replace("name: y,", "name: xg2,")
+    text += "  - {name: g1x, direction: z, step_mm: 0.3, points: 25}\n"
+    text += "  - {name: g2, direction: z, step_mm: 0.3, points: 25}\n"
+    (workdir / "c.yaml").write_text(text)
+    _expect_exit2(cli, workdir, "check", "c.yaml", must=("g1xg2", "ambiguous"))
