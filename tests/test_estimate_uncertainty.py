@@ -121,3 +121,16 @@ def test_shortest_interval_of_a_skewed_sample() -> None:
     assert shortest_interval(x, 0.95) == (0.0, 0.0)
     lo, hi = shortest_interval(np.random.default_rng(0).normal(size=200000), 0.95)
     assert hi - lo == pytest.approx(2 * 1.96, rel=0.01)
+
+
+def test_sensor_linearity_adds_like_reading_noise_across_the_lines() -> None:
+    trajs = _campaign(0.0, seed=2, angles=(90.0, 90.0, 90.0))
+    cfg = AnalysisConfig(scale_calibration="none", sensors={"linearity_mm": 0.004})
+    res = analyze(trajs, cfg)
+    # noise-free lines: all of u is the linearity term, √(2·u_lin²/Σt²) per angle
+    t = 0.3 * np.arange(25)
+    expect = math.degrees(math.sqrt(2 * 0.004**2 / np.sum((t - t.mean()) ** 2)))
+    for a in res["angles"].values():
+        assert a["u_deg"] == pytest.approx(expect, rel=0.02)
+    assert res["method"]["type_b"]["sensor_linearity_mm"] == 0.004
+    assert analyze(trajs, AnalysisConfig(scale_calibration="none"))["angles"]["xy"]["u_deg"] < 1e-4

@@ -229,6 +229,11 @@ def analyze(
         np.array([s.direction for s in stats]),
         resolution_mm,
     )
+    if cfg.sensors.linearity_mm:
+        # Type B: a sensor's linearity error, taken as an extra independent
+        # deviation of every reading across the line (it is not seen in the
+        # residual scatter when it is smooth, so it is not there already).
+        sigma = sigma + cfg.sensors.linearity_mm**2 * np.eye(3)
     stage_dirs = np.array([t.stage_direction() for t in trajs])
     slopes = np.array([s.slope for s in stats])
     sxx = np.array([s.sxx for s in stats])
@@ -308,6 +313,7 @@ def analyze(
                 "sensor_scale_rel": cfg.sensors.scale_rel,
                 "face_squareness_deg": cfg.artifact.face_squareness_deg,
                 "encoder_resolution_mm": cfg.encoders.resolution_mm,
+                "sensor_linearity_mm": cfg.sensors.linearity_mm,
             },
             "resolution_mm": resolution_mm,
         },
