@@ -189,3 +189,55 @@ def test_demo_campaign_through_real_drivers_matches_the_in_process_sim(
     for line in ("x", "y", "z"):
         assert wire["lines"][line]["points"] == sim["lines"][line]["points"] == 25
     assert wire_s < 30
+
+
+def test_lossy_rs485_campaign_completes_with_every_retry_logged_and_no_wrong_sample(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """5 % dropped and 1 % corrupted replies on both modules, retries 4 (issue 4)."""
+    import csv
+
+    from orthod import runner
+    from orthod.cli import main
+    from sim_backends.config import SimConfig
+    from sim_backends.wire.bench import WireBench, WireOptions
+
+    monkeypatch.setattr(runner, "_preflight_hardware", lambda *args: [])  # see above
+    sim_data = yaml.safe_load((ROOT / "configs" / "bench-sim.yaml").read_text())["sim"]
+    # Noise-free sensors: every one of a point's 8 reads is then identical, so a
+    # single wrong value anywhere would show as a non-zero standard deviation.
+    sim_data["sensors"]["noise_sd_mm"] = 0.0
+    lossy = {"drop_probability": 0.05, "corrupt_probability": 0.01}
+    sim_data["wire_faults"] = {"sensors": lossy, "encoders": lossy}
+    options = WireOptions(retries=4, timeout_s=0.05)
+    with WireBench(SimConfig.model_validate(sim_data), name="lossy", options=options) as wire:
+        bench = tmp_path / "lossy-bench.yaml"
+        bench.write_text(yaml.safe_dump(wire.bench_dict(), sort_keys=False))
+        campaign = _campaign(tmp_path, bench, "lossy", settle_s=0.0)
+        monkeypatch.chdir(tmp_path)
+        assert main(["run", str(campaign)]) == 0
+        stats = dict(wire.rs485.stats)
+    (run,) = (tmp_path / "runs" / "lossy").iterdir()
+    events = [json.loads(line) for line in (run / "events.jsonl").read_text().splitlines()]
+    assert events[-1]["event"] == "stop" and events[-1]["status"] == "completed"
+    retries = [e for e in events if e["event"] == "retry"]
+    corrupted = stats.get("corrupted.sensors", 0) + stats.get("corrupted.encoders", 0)
+    dropped = stats.get("dropped.sensors", 0) + stats.get("dropped.encoders", 0)
+    assert dropped >= 20 and corrupted >= 1
+    # Every injected fault is one retry in events.jsonl. A loaded machine can
+    # add a genuine timeout, and the late reply it leaves behind can garble
+    # the next read once: retried the same way, and allowed for here.
+    frames = sum(r["error"] == "FrameError" for r in retries)
+    timeouts = sum(r["error"] == "DeviceTimeout" for r in retries)
+    assert corrupted <= frames <= corrupted + 2, (stats, retries)
+    assert dropped <= timeouts <= dropped + 3, (stats, retries)
+    assert len(retries) == frames + timeouts
+    rows = list(csv.DictReader((run / "samples.csv").open()))
+    assert len(rows) == 75
+    assert all(r["n"] == "8" for r in rows)
+    # (the mean of 8 equal doubles can leave 1e-15 of rounding in the sd)
+    assert all(float(r[k]) < 1e-9 for r in rows for k in ("u_sd_mm", "v_sd_mm", "w_sd_mm"))
+    results = json.loads((run / "results.json").read_text())
+    truth = sim_data["stage"]["angles_deg"]
+    for pair in ("xy", "xz", "yz"):
+        assert abs(results["angles"][pair]["angle_deg"] - truth[pair]) < 0.01
