@@ -86,7 +86,7 @@ def make_grbl(time_scale: float = 0.0, **faults: object) -> tuple[GrblEmulator, 
     model = BenchModel(cfg, ScaledWallClock(time_scale))
     emu = GrblEmulator(
         model,
-        settings=GrblSettings(time_scale=time_scale),
+        settings=GrblSettings(time_scale=time_scale, accel_mm_s2=100.0),
         faults=GrblFaults.model_validate(faults),
     )
     return emu, model
@@ -167,18 +167,22 @@ def test_feed_hold_then_reset_keeps_position_reset_in_motion_alarms(grbl) -> Non
     _, model, c = grbl
     c.lines_until("[MSG:")
     c.ask("$X")
-    c.ask("G1 X5 F600")  # 0.5 s
+    c.ask("G1 X5 F600")  # 10 mm/s: 0.5 s; a hold takes 10 / 100 = 0.1 s to stop
     time.sleep(0.1)
     c.send(b"!")
+    assert c.status().startswith("<Hold:1|")  # decelerating
+    time.sleep(0.15)
     held = c.status()
-    assert held.startswith("<Hold:0|")
+    assert held.startswith("<Hold:0|")  # stopped
     x_held = float(held.split("MPos:")[1].split(",")[0])
-    time.sleep(0.1)
-    assert c.status() == held  # stopped
+    assert 1.0 < x_held < 2.0  # 0.1 s at 10 mm/s, plus 0.5 mm of deceleration
+    time.sleep(0.05)
+    assert c.status() == held
     c.send(b"~")
     assert c.status().startswith("<Run|")
     c.send(b"!")
-    c.status()
+    time.sleep(0.15)
+    assert c.status().startswith("<Hold:0|")
     c.send(b"\x18")  # reset from a completed hold: position kept, no alarm
     assert c.lines_until(BANNER) == ["", BANNER]
     s = c.status()
@@ -188,7 +192,7 @@ def test_feed_hold_then_reset_keeps_position_reset_in_motion_alarms(grbl) -> Non
     assert model.commanded[0] == pytest.approx(x_stop, abs=1e-3)
     c.ask("G1 X0 F600")
     time.sleep(0.05)
-    c.send(b"\x18")  # reset while moving: ALARM:3, locked
+    c.send(b"!\x18")  # hold and reset back to back: still moving, so ALARM:3 and locked
     assert c.lines_until(BANNER) == ["ALARM:3", "", BANNER]
     assert c.line() == "[MSG:'$H'|'$X' to unlock]"
 
@@ -262,3 +266,53 @@ def test_dro_driver_reads_through_garbled_and_dropped_lines_with_retries() -> No
         cfg.buses["dro"].retries = 1
         with open_hardware_bench(cfg) as bench, pytest.raises(DeviceError):
             bench.encoders.read()  # garbled every time: an error, never a number
+
+
+def test_real_driver_stop_mid_move_halts_the_carriage_and_the_next_move_recovers() -> None:
+    import threading
+
+    sim = SimConfig.model_validate({**QUIET, "time_scale": 1.0})
+    with WireBench(sim) as wire, open_hardware_bench(bench_on(wire)) as bench:
+        stage = bench.stage
+        stage.move_to((0.0, 0.0, 0.5))  # connect ($X) and a short move: 0.1 s
+        outcome: list[object] = []
+
+        def long_move() -> None:
+            try:
+                stage.move_to((10.0, 0.0, 0.5))  # 2 s at 300 mm/min
+                outcome.append("returned")
+            except DeviceError as exc:
+                outcome.append(exc)
+
+        mover = threading.Thread(target=long_move)
+        mover.start()
+        time.sleep(0.4)
+        stage.stop()
+        mover.join(5.0)
+        assert not mover.is_alive()
+        assert isinstance(outcome[0], DeviceError)  # the interrupted move says so
+        deadline = time.monotonic() + 1.0
+        while wire.grbl.state_name() != "Alarm" and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert wire.grbl.state_name() == "Alarm"  # reset while decelerating: ALARM:3
+        # Feed hold and reset back to back: the carriage was still decelerating,
+        # so it stopped a little past where the hold caught it, far from 10 mm.
+        x = float(wire.model.commanded[0])
+        assert 1.0 < x < 4.0, x
+        assert wire.grbl.resets >= 1
+        stage.move_to((1.0, 1.0, 1.0))
+        assert stage.position() == (1.0, 1.0, 1.0)
+        assert wire.model.read_encoders_mm().tolist() == pytest.approx([1.0, 1.0, 1.0], abs=1e-4)
+
+
+def test_every_simulator_thread_ends_with_the_bench() -> None:
+    import threading
+
+    sim = SimConfig.model_validate(QUIET)
+    for encoders in ("modbus-counter", "dro-ascii"):
+        with WireBench(sim, options=WireOptions(encoders=encoders)) as wire:
+            with open_hardware_bench(bench_on(wire)) as bench:
+                bench.encoders.read()
+                bench.stage.move_to((1.0, 2.0, 3.0))
+            assert any(t.name.startswith("wire-") for t in threading.enumerate())
+        assert not [t.name for t in threading.enumerate() if t.name.startswith("wire-")]

@@ -8,8 +8,10 @@ What a driver sees, as from a real board over USB serial:
 - one ``ok`` or ``error:N`` per line; ``ok`` to a motion line as soon as it
   is planned (15-block planner), not when the motion ends;
 - real-time bytes acted on at once, even in the middle of a line: ``?``
-  (status ``<Idle|MPos:x,y,z|FS:f,s>``), ``!`` feed hold, ``~`` resume,
-  0x18 soft reset (banner again; ``ALARM:3`` if it interrupted motion),
+  (status ``<Idle|MPos:x,y,z|FS:f,s>``), ``!`` feed hold (``Hold:1`` while
+  decelerating at ``accel_mm_s2``, then ``Hold:0``), ``~`` resume, 0x18 soft
+  reset (banner again; ``ALARM:3`` if it interrupted motion, including a
+  hold still decelerating; a completed hold keeps the position),
   0x85 jog cancel;
 - ``G0/G1`` with ``F``, ``G90/G91``, ``G20/G21``, ``G53``, ``G4 P``, ``$H``,
   ``$X``, ``$$``, ``$I``, ``$G``, ``$#``, ``$J=``, ``$N=value``;
@@ -75,6 +77,7 @@ class GrblSettings:
     soft_limits: bool = True  # $20
     rapid_mm_min: float = 1000.0  # $110..$112: G0 rate
     homing_mm_min: float = 500.0  # $25
+    accel_mm_s2: float = 10.0  # $120..$122: sets how long a feed hold takes to stop
     time_scale: float = 1.0  # wall seconds per second of motion (0: instantaneous)
 
 
@@ -133,6 +136,8 @@ class GrblEmulator(SocketLine):
         self._alarm = self.settings.homing_enabled  # locked until $H or $X
         self._critical = False  # after ALARM:1/2: only real-time bytes until reset
         self._hold = False
+        self._hold_t = 0.0  # wall time of the feed hold
+        self._decel_wall = 0.0  # wall seconds the hold takes to stop the carriage
         self._homing = False
         self._generation = 0  # bumped by every reset: stale blocks and lines are dropped
         self._conn: socket.socket | None = None
@@ -188,21 +193,34 @@ class GrblEmulator(SocketLine):
             blk = self._current
             if blk is None or blk.kind == "dwell" or self._current_duration <= 0:
                 return self.mpos.copy()
-            elapsed = self._elapsed_before_hold
-            if not self._hold:
-                elapsed += time.monotonic() - self._current_t0
+            elapsed = self._elapsed_now()
             frac = min(max(elapsed / self._current_duration, 0.0), 1.0)
             return self._current_start + frac * (blk.target - self._current_start)
 
+    def _elapsed_now(self) -> float:
+        """Motion time of the current block so far (wall s); a hold decelerates to a stop.
+
+        Decelerating uniformly from the feed rate covers half the distance the
+        feed would have in the same time: hence the ½.
+        """
+        if self._hold:
+            ramp = min(time.monotonic() - self._hold_t, self._decel_wall)
+            return self._elapsed_before_hold + 0.5 * ramp
+        return self._elapsed_before_hold + (time.monotonic() - self._current_t0)
+
+    def _hold_complete(self) -> bool:
+        return time.monotonic() - self._hold_t >= self._decel_wall
+
     def state_name(self) -> str:
-        """Alarm, Home, Hold:0 (complete: the emulated carriage stops at once), Jog, Run, Idle."""
+        """Alarm, Home, Hold:1 (decelerating) / Hold:0 (stopped), Jog, Run or Idle."""
         with self._lock:
             if self._alarm or self._critical:
                 return "Alarm"
             if self._homing:
                 return "Home"
             if self._hold:
-                return "Hold:0"
+                # GRBL 1.1: Hold:0 hold complete (reset keeps position), Hold:1 stopping
+                return "Hold:0" if self._hold_complete() else "Hold:1"
             if self._current is not None or self._planner:
                 jog = (self._current or self._planner[0]).jog
                 return "Jog" if jog else "Run"
@@ -252,15 +270,15 @@ class GrblEmulator(SocketLine):
             self._current_t0 = time.monotonic()
             self._current_duration = wall
             self._elapsed_before_hold = 0.0
+            if self._hold:  # planned during a hold: it waits, standing still
+                self._hold_t, self._decel_wall = self._current_t0, 0.0
         # An alarm fault strikes halfway along the move (a limit switch hit mid-travel).
         stop_at = 0.5 * wall if alarm_here else wall
         while True:
             with self._lock:
                 if self._generation != generation:
                     return  # reset: _soft_reset already settled the carriage
-                elapsed = self._elapsed_before_hold + (
-                    0.0 if self._hold else time.monotonic() - self._current_t0
-                )
+                elapsed = self._elapsed_now()
                 if elapsed >= stop_at and not self._hold:
                     break
             time.sleep(min(0.002, max(stop_at - elapsed, 0.0)) if not self._hold else 0.002)
@@ -315,7 +333,8 @@ class GrblEmulator(SocketLine):
         """0x18 (or the board's reset on port open)."""
         with self._lock:
             self.resets += 1
-            in_motion = self._current is not None and not self._hold
+            # Stopped by a completed feed hold, the position is known: no alarm.
+            in_motion = self._current is not None and not (self._hold and self._hold_complete())
             if self._current is not None:
                 # Stopped where it had got to (instantly: the emulator has no deceleration).
                 self._settle_carriage(self._position_now())
@@ -342,14 +361,22 @@ class GrblEmulator(SocketLine):
             with self._lock:
                 if self._alarm or self._critical or self._homing or self._hold:
                     return  # GRBL ignores a hold in these states
+                now = time.monotonic()
+                self._decel_wall = 0.0
                 if self._current is not None:
-                    self._elapsed_before_hold += time.monotonic() - self._current_t0
+                    self._elapsed_before_hold += now - self._current_t0
+                    v = self._current.feed_mm_min / 60.0
+                    self._decel_wall = v / self.settings.accel_mm_s2 * self.settings.time_scale
+                self._hold_t = now
                 self._hold = True
         elif byte == 0x7E:  # ~ cycle start / resume
             with self._lock:
                 if self._hold:
+                    now = time.monotonic()
+                    ramp = min(now - self._hold_t, self._decel_wall)
+                    self._elapsed_before_hold += 0.5 * ramp
                     self._hold = False
-                    self._current_t0 = time.monotonic()
+                    self._current_t0 = now
         elif byte == 0x18:
             self._soft_reset()
         elif byte == 0x85:  # jog cancel: drop the jog blocks, stop where it is

@@ -17,6 +17,7 @@ from abc import ABC, abstractmethod
 
 #: how often a blocked accept or recv looks at the stop flag, s
 POLL_S = 0.05
+_QUICKACK: int | None = getattr(socket, "TCP_QUICKACK", None)  # Linux only
 
 
 class SocketLine(ABC):
@@ -127,6 +128,13 @@ class SocketLine(ABC):
             return None if self._stop.is_set() else b""
         except OSError:
             return None
+        if data and _QUICKACK is not None:
+            # A serial line delivers every byte at once. Over TCP, a client that
+            # writes two small packets in a row (GRBL's "!" then 0x18) has the
+            # second held back by Nagle until our delayed ACK (40 ms on Linux):
+            # acknowledge at once instead. Linux resets the flag, so per recv.
+            with contextlib.suppress(OSError):
+                conn.setsockopt(socket.IPPROTO_TCP, _QUICKACK, 1)
         return data or None
 
     def send(self, conn: socket.socket, data: bytes) -> None:
