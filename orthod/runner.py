@@ -126,8 +126,10 @@ def _preflight_hardware(
     """Predict every point's sensor readings from a first reading at the first point.
 
     Nominal geometry: sensor a follows x, b y, c z, one mm per mm, each
-    growing as the stage moves + (a reading's sign follows the face, so
-    either sign of motion is taken as the worse of the two).
+    reading growing as the stage moves + (the bench file's per-channel
+    ``sign`` makes it so; it is also what keeps Q-UVW right-handed). The
+    real readings are still checked at every point: a sensor that leaves
+    its range fails the run safely.
     """
     first = plan.trajectories[0].points[0]
     bench.stage.move_to(first.target)
@@ -138,9 +140,7 @@ def _preflight_hardware(
     half = min(sensor_half_ranges_mm(bench_cfg).values())
 
     def predict(q: tuple[float, float, float]) -> np.ndarray:
-        delta = np.asarray(q) - p0
-        plus, minus = base + delta, base - delta
-        return np.where(np.abs(plus) > np.abs(minus), plus, minus)
+        return base + (np.asarray(q) - p0)
 
     return check_sensor_ranges(plan, predict, half)
 

@@ -189,6 +189,11 @@ def test_demo_campaign_through_real_drivers_matches_the_in_process_sim(
     for line in ("x", "y", "z"):
         assert wire["lines"][line]["points"] == sim["lines"][line]["points"] == 25
     assert wire_s < 30
+    # the hardware path predicted the sensor ranges from a first reading
+    (wire_run,) = (tmp_path / "runs" / "wire").iterdir()
+    events = [json.loads(x) for x in (wire_run / "events.jsonl").read_text().splitlines()]
+    (pre,) = [e for e in events if e["event"] == "preflight_reading"]
+    assert all(abs(r) < 5 for r in pre["readings_mm"])
 
 
 def test_lossy_rs485_campaign_completes_with_every_retry_logged_and_no_wrong_sample(
@@ -197,12 +202,10 @@ def test_lossy_rs485_campaign_completes_with_every_retry_logged_and_no_wrong_sam
     """5 % dropped and 1 % corrupted replies on both modules, retries 4 (issue 4)."""
     import csv
 
-    from orthod import runner
     from orthod.cli import main
     from sim_backends.config import SimConfig
     from sim_backends.wire.bench import WireBench, WireOptions
 
-    monkeypatch.setattr(runner, "_preflight_hardware", lambda *args: [])  # see above
     sim_data = yaml.safe_load((ROOT / "configs" / "bench-sim.yaml").read_text())["sim"]
     # Noise-free sensors: every one of a point's 8 reads is then identical, so a
     # single wrong value anywhere would show as a non-zero standard deviation.
