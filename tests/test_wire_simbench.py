@@ -154,15 +154,8 @@ def _results(tmp_path: Path, name: str) -> dict:
 def test_demo_campaign_through_real_drivers_matches_the_in_process_sim(
     tmp_path: Path, simbench, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from orthod import runner
     from orthod.cli import main
 
-    # The hardware pre-flight (orthod.runner._preflight_hardware) predicts each
-    # sensor from one reading, taking the worse sign of every axis offset; on
-    # the demo's 7.2 mm trajectories that refuses the campaign although every
-    # point is in range (the in-process sim, with its model, passes). Until it
-    # knows each sensor's sign it is bypassed here; the rest is `orthod run`.
-    monkeypatch.setattr(runner, "_preflight_hardware", lambda *args: [])
     proc, out = simbench
     # simbench runs the bench's time_scale 0 on the wall clock at an infinite
     # rate: the simulated vibration is over before the next request, so the
