@@ -45,6 +45,7 @@ from sim_backends.wire.lines import SocketLine
 
 VERSION = "1.1h"
 BANNER = f"Grbl {VERSION} ['$' for help]"
+BOOT_S = 0.05  # from the port opening (DTR reset) to the banner
 UNLOCK_MSG = "[MSG:'$H'|'$X' to unlock]"
 RESET_MSG = "[MSG:Reset to continue]"
 PLANNER_BLOCKS = 15
@@ -400,6 +401,10 @@ class GrblEmulator(SocketLine):
             self._hold = False
             self._absolute, self._inches, self._motion, self._feed = True, False, 0, None
             self._conn = conn
+        # A board takes a moment to boot after the DTR reset; a banner sent the
+        # instant the client connects would also be lost to pyserial's input
+        # flush on open.
+        time.sleep(BOOT_S)
         self._push("", BANNER, *([UNLOCK_MSG] if self._alarm else []))
         lines: queue.Queue[tuple[int, str] | None] = queue.Queue()
         worker = threading.Thread(
