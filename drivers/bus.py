@@ -200,6 +200,12 @@ class Bus:
             )
         except (serial.SerialException, OSError, ValueError) as exc:
             raise TransportError(f"cannot open port {self.port}: {exc}", bus=self.name) from None
+        sock = getattr(self._ser, "_socket", None)
+        if isinstance(self._ser, protocol_socket.Serial) and sock is not None:
+            # A serial line has no Nagle delay: without this a real-time byte
+            # (GRBL's 0x18 right after '!') would wait ~40 ms for the ACK.
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._timeout_now = self.timeout_s
         self._rx_buffer.clear()
         self.opens += 1
