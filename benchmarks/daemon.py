@@ -1,0 +1,108 @@
+"""The daemon under load: status requests/s and per-point time, with and without load.
+
+Starts ``orthod serve`` (a subprocess) on a simulated bench in real time
+(``sim.time_scale: 1``), runs the same campaign twice — alone, then while
+``--clients`` keep-alive clients poll ``GET /v1/status`` at ``--rate`` Hz
+each for ``--duration`` s — and prints the status requests per second
+served, their latency, the campaign's time per point in both runs and the
+ratios. Loopback only. Also measures the idle daemon's status capacity
+(clients polling as fast as they can) as the throughput baseline.
+
+    python benchmarks/daemon.py [--clients 50] [--rate 20] [--duration 20] [--points 25]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import sys
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import yaml
+
+from orthod.daemon.loadgen import per_point_ratio, run_load, timed_run
+from orthod.daemon.testing import ServeProcess
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def write_configs(tmp: Path, points: int) -> tuple[Path, bytes]:
+    """A real-time copy of the demo bench and the demo campaign with ``points`` per line."""
+    bench = yaml.safe_load((ROOT / "configs" / "bench-sim.yaml").read_text())
+    bench["sim"]["time_scale"] = 1
+    bench_path = tmp / "bench-rt.yaml"
+    bench_path.write_text(yaml.safe_dump(bench, sort_keys=False))
+    campaign = yaml.safe_load((ROOT / "configs" / "campaign-demo.yaml").read_text())
+    campaign.pop("bench")
+    for t in campaign["trajectories"]:
+        t["points"] = points
+    return bench_path, yaml.safe_dump(campaign, sort_keys=False).encode()
+
+
+@contextlib.contextmanager
+def daemon(bench: Path, runs: Path) -> Iterator[int]:
+    """A fresh ``orthod serve`` on a free loopback port; stopped with SIGTERM."""
+    with ServeProcess(bench, runs) as proc:
+        yield proc.port
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--clients", type=int, default=50)
+    ap.add_argument("--rate", type=float, default=20.0, help="requests per second per client")
+    ap.add_argument("--duration", type=float, default=20.0, help="seconds of load")
+    ap.add_argument("--points", type=int, default=25, help="points per trajectory (3 lines)")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        bench, campaign = write_configs(tmp, args.points)
+        # A fresh daemon per run: the simulated bench then replays the same
+        # positioning scatter, so both runs make the same moves and only the load differs.
+        with daemon(bench, tmp / "runs") as port:
+            capacity = run_load("127.0.0.1", port, clients=args.clients, rate_hz=1000, duration_s=5)
+        with daemon(bench, tmp / "runs") as port:
+            alone = timed_run(f"http://127.0.0.1:{port}", campaign)
+        with daemon(bench, tmp / "runs") as port:
+            loaded = timed_run(
+                f"http://127.0.0.1:{port}",
+                campaign,
+                load_clients=args.clients,
+                load_rate_hz=args.rate,
+                load_duration_s=args.duration,
+            )
+    load = loaded.load
+    assert load is not None
+    offered = args.clients * args.rate
+    print(f"daemon on loopback, simulated bench in real time, cpus={os.cpu_count()}")
+    print(
+        f"status capacity (idle daemon, {args.clients} clients flat out): "
+        f"{capacity.rate_per_s:8.0f} req/s  p50 {capacity.latency_quantile(0.5) * 1e3:.2f} ms  "
+        f"failed {capacity.failures}"
+    )
+    print(
+        f"status under a run ({args.clients} × {args.rate:g} Hz for {args.duration:g} s): "
+        f"{load.rate_per_s:8.0f} req/s of {offered:.0f} offered  "
+        f"p50 {load.latency_quantile(0.5) * 1e3:.2f} ms  p99 {load.latency_quantile(0.99) * 1e3:.2f} ms  "
+        f"max {max(load.latencies_s, default=float('nan')) * 1e3:.1f} ms  "
+        f"failed {load.failures}/{load.requests}"
+    )
+    print(
+        f"per point, no load:   {alone.per_point_s * 1e3:8.2f} ms  ({len(alone.intervals_s)} intervals, run {alone.state})"
+    )
+    print(
+        f"per point, with load: {loaded.per_point_s * 1e3:8.2f} ms  ({len(loaded.intervals_s)} intervals, run {loaded.state})"
+    )
+    ratio, n = per_point_ratio(loaded, alone)
+    print(f"ratio per point with / without load: {ratio:.4f}  (over the same {n} points)")
+    print(f"ratio status served / offered:        {load.rate_per_s / offered:.4f}")
+    print(
+        f"ratio status served under run / idle capacity: {load.rate_per_s / capacity.rate_per_s:.4f}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

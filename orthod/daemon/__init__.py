@@ -1,0 +1,10 @@
+"""``orthod serve``: the instrument daemon that owns one bench (SPEC §8).
+
+One process owns the bench's buses and devices; one worker thread is the
+only code that touches them (:mod:`orthod.daemon.worker`). HTTP handlers
+(:mod:`orthod.daemon.app`) only read state and queue requests to that
+worker, so a slow or misbehaving client can never stall acquisition.
+Runs are the same run directories ``orthod run`` writes
+(:func:`orthod.runner.execute`), kept under ``--runs-dir`` and listed again
+after a restart (:mod:`orthod.daemon.runs`).
+"""

@@ -1,0 +1,314 @@
+"""The HTTP JSON API of ``orthod serve`` (SPEC §8), as a FastAPI application.
+
+Handlers read the daemon's state or queue work to its bench worker and await
+the result; none of them touches a device. OpenAPI docs are at ``/docs``.
+
+Authentication: with a token, every mutating call needs
+``Authorization: Bearer <token>`` (else 401), and so does every read call
+unless ``public_read``. ``/docs`` and ``/openapi.json`` stay public.
+
+Request bodies are limited to :data:`MAX_BODY_BYTES` (413 beyond); a body
+that is not valid JSON or YAML is a 400; a campaign that does not validate
+is a 422 whose ``problems`` name each field path.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import json
+from collections.abc import AsyncIterator, Callable
+from typing import Any, Literal
+
+import yaml
+from fastapi import Depends, FastAPI, HTTPException, Request
+from fastapi.responses import JSONResponse, Response, StreamingResponse
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from pydantic import BaseModel, Field
+
+from orthod.daemon.core import Daemon, DaemonError, HardwareFailed
+from orthod.daemon.feed import END, OVERFLOW, FeedItem
+from orthod.store import read_events
+
+#: a campaign is a few kB; anything near this is not one
+MAX_BODY_BYTES = 1024 * 1024
+#: how long a reading or a move may take before the handler gives up waiting (s)
+HARDWARE_TIMEOUT_S = 300.0
+#: how long an abort waits for the run to end before answering (s)
+ABORT_WAIT_S = 10.0
+SSE_KEEPALIVE_S = 15.0
+
+RunState = Literal["queued", "running", "paused", "completed", "failed", "aborted"]
+
+
+# -- response and request models (they are the OpenAPI docs) -------------------
+class ProgressOut(BaseModel):
+    done: int = Field(description="points acquired")
+    total: int = Field(description="points planned")
+
+
+class StatusOut(BaseModel):
+    state: Literal["idle", "running", "paused", "error"]
+    run: str | None = Field(description="id of the active run")
+    progress: ProgressOut
+    error: str | None = Field(None, description="why the state is error")
+
+
+class RunOut(BaseModel):
+    id: str = Field(description="the run directory's name under --runs-dir")
+    state: RunState
+    progress: ProgressOut
+    created: str = Field(description="UTC, ISO 8601")
+    name: str = Field(description="the campaign's name")
+    reason: str = Field("", description="why a run failed or was aborted")
+
+
+class SubmitOut(BaseModel):
+    id: str
+
+
+class MoveIn(BaseModel):
+    to_mm: tuple[float, float, float] = Field(description="target, mm")
+    frame: Literal["stage", "orthogonal"] = Field(
+        "stage",
+        description="stage: machine coordinates. orthogonal: r in O-XGH of the "
+        "compensation run (origin at the stage's machine zero); the stage command is C·r",
+    )
+    compensation: str | None = Field(
+        None, description="id of a run whose results.json holds compensation.matrix C"
+    )
+
+
+class MoveOut(BaseModel):
+    frame: str
+    to_mm: list[float]
+    compensation: str | None
+    command_mm: list[float] = Field(description="stage command sent (machine coordinates, mm)")
+    in_position: bool = Field(description="encoders within 0.001 mm of the command on every axis")
+    corrections: int = Field(description="closed-loop correction moves made")
+    error_mm: list[float] | None = Field(description="command − encoders after the move")
+    encoders: dict[str, float] | None
+    stage: dict[str, float]
+
+
+class ReadingsOut(BaseModel):
+    sensors: dict[str, float | None] | None = Field(
+        None, description="mm per sensor; null when out of range"
+    )
+    encoders: dict[str, float] | None = None
+    stage: dict[str, float] | None = None
+    errors: list[str] | None = Field(None, description="sensors out of range")
+
+
+_CAMPAIGN_BODY = {
+    "requestBody": {
+        "required": True,
+        "description": "a campaign (SPEC §5) as YAML or JSON; its bench key may be left "
+        "out and is ignored if present (the run uses the daemon's bench)",
+        "content": {
+            "application/yaml": {"schema": {"type": "string"}},
+            "application/json": {"schema": {"type": "object"}},
+        },
+    }
+}
+
+
+def parse_campaign_body(body: bytes, content_type: str) -> Any:
+    """The body as data: JSON for a JSON content type, else YAML (400 when unparsable)."""
+    try:
+        text = body.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise HTTPException(400, f"body is not UTF-8: {exc}") from None
+    ctype = content_type.split(";")[0].strip().lower()
+    if ctype.endswith("json"):
+        try:
+            return json.loads(text)
+        except (json.JSONDecodeError, RecursionError) as exc:
+            raise HTTPException(400, f"invalid JSON: {exc}") from None
+    if ctype and not (ctype.endswith("yaml") or ctype.startswith("text/")):
+        raise HTTPException(415, f"unsupported content type {ctype!r}: send YAML or JSON")
+    try:
+        return yaml.safe_load(text)
+    except (yaml.YAMLError, RecursionError) as exc:
+        raise HTTPException(400, f"invalid YAML: {exc}") from None
+
+
+def _guard(token: str | None, enabled: bool) -> Callable[..., None]:
+    bearer = HTTPBearer(auto_error=False)
+
+    def check(creds: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
+        if not enabled or token is None:
+            return
+        given = creds.credentials if creds is not None else ""
+        if not hmac.compare_digest(given.encode(), token.encode()):
+            raise HTTPException(
+                401,
+                "missing or wrong token: send Authorization: Bearer <token>",
+                headers={"WWW-Authenticate": "Bearer"},
+            )
+
+    return check
+
+
+async def _await(fut: Any, what: str) -> Any:
+    try:
+        return await asyncio.wait_for(asyncio.wrap_future(fut), HARDWARE_TIMEOUT_S)
+    except TimeoutError:
+        raise HardwareFailed(f"{what}: no answer from the bench worker") from None
+    except DaemonError:
+        raise
+    except Exception as exc:
+        raise HardwareFailed(f"{what} failed: {exc}") from None
+
+
+def create_app(daemon: Daemon, *, token: str | None = None, public_read: bool = False) -> FastAPI:
+    """The API of one daemon. ``token`` None: no authentication (loopback only)."""
+    app = FastAPI(
+        title="orthod",
+        summary="Instrument daemon of one three-axis stage bench (SPEC §8)",
+        version="1",
+        max_body_size=MAX_BODY_BYTES,
+    )
+    read_auth = [Depends(_guard(token, not public_read))]
+    write_auth = [Depends(_guard(token, True))]
+
+    @app.exception_handler(DaemonError)
+    async def daemon_error(request: Request, exc: DaemonError) -> JSONResponse:
+        return JSONResponse({"detail": exc.detail, **exc.extra}, status_code=exc.status_code)
+
+    @app.get(
+        "/v1/status",
+        response_model=StatusOut,
+        response_model_exclude_unset=True,
+        dependencies=read_auth,
+    )
+    async def status() -> dict[str, Any]:
+        """The daemon's state, its active run and that run's progress."""
+        return daemon.status()
+
+    @app.post(
+        "/v1/runs",
+        status_code=202,
+        response_model=SubmitOut,
+        dependencies=write_auth,
+        openapi_extra=_CAMPAIGN_BODY,
+        responses={409: {"description": "a run is active"}, 422: {"description": "bad campaign"}},
+    )
+    async def submit(request: Request) -> dict[str, Any]:
+        """Submit a campaign; it runs on the daemon's bench. 202 with the run's id."""
+        body = await request.body()
+        data = parse_campaign_body(body, request.headers.get("content-type", ""))
+        rec = await asyncio.to_thread(daemon.submit, data)
+        return {"id": rec.id}
+
+    @app.get("/v1/runs", response_model=list[RunOut], dependencies=read_auth)
+    async def list_runs() -> list[dict[str, Any]]:
+        """Every run under --runs-dir, oldest first (also those of earlier daemons)."""
+        return daemon.list_runs()
+
+    @app.get("/v1/runs/{run_id}", response_model=RunOut, dependencies=read_auth)
+    async def get_run(run_id: str) -> dict[str, Any]:
+        return daemon.get_run(run_id)
+
+    @app.get("/v1/runs/{run_id}/results", dependencies=read_auth)
+    async def results(run_id: str) -> Response:
+        """The run's results.json as written (404 until it exists)."""
+        path = daemon.results_path(run_id)
+        data = await asyncio.to_thread(path.read_bytes)
+        return Response(data, media_type="application/json")
+
+    @app.get("/v1/runs/{run_id}/events", dependencies=read_auth)
+    async def events(run_id: str) -> StreamingResponse:
+        """Server-sent events: the run's events so far, then live ones.
+
+        Types: ``state`` (the run object, on every change), ``progress``,
+        ``sample`` (each point), and every events.jsonl record by its kind
+        (``start``, ``trajectory_start``, ``fault``, ``retry``, ``pause``,
+        ``stop``, ``warning`` …). The stream ends with ``end`` when the run does.
+        """
+        feed, record = daemon.feed_for(run_id)
+        loop = asyncio.get_running_loop()
+
+        async def stream() -> AsyncIterator[str]:
+            if feed is None:
+                path = daemon.run_dir(run_id) / "events.jsonl"
+                for i, ev in enumerate(await asyncio.to_thread(read_events, path), start=1):
+                    yield FeedItem(i, str(ev.get("event", "event")), ev).encode()
+                yield FeedItem(0, "state", record).encode()
+                yield END.encode()
+                return
+            sub, history, closed = feed.subscribe(loop)
+            try:
+                for item in history:
+                    yield item.encode()
+                if closed:
+                    yield END.encode()
+                    return
+                while True:
+                    try:
+                        item = await asyncio.wait_for(sub.queue.get(), SSE_KEEPALIVE_S)
+                    except TimeoutError:
+                        yield ": keep-alive\n\n"
+                        continue
+                    yield item.encode()
+                    if item is END or item is OVERFLOW:
+                        return
+            finally:
+                feed.unsubscribe(sub)
+
+        return StreamingResponse(
+            stream(),
+            media_type="text/event-stream",
+            headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+        )
+
+    @app.post("/v1/runs/{run_id}/pause", response_model=RunOut, dependencies=write_auth)
+    async def pause(run_id: str) -> dict[str, Any]:
+        """Pause the active run at its next checkpoint (between points)."""
+        return daemon.pause(run_id)
+
+    @app.post("/v1/runs/{run_id}/resume", response_model=RunOut, dependencies=write_auth)
+    async def resume(run_id: str) -> dict[str, Any]:
+        """Resume a paused run; or continue a failed (e.g. interrupted) or aborted run
+        in its own directory, on this daemon's bench."""
+        return await asyncio.to_thread(daemon.resume, run_id)
+
+    @app.post("/v1/runs/{run_id}/abort", response_model=RunOut, dependencies=write_auth)
+    async def abort(run_id: str) -> dict[str, Any]:
+        """Abort the active run: the stage stops at once, data so far is kept."""
+        active = await asyncio.to_thread(daemon.abort, run_id)
+        await asyncio.to_thread(active.finished.wait, ABORT_WAIT_S)
+        return daemon.get_run(run_id)
+
+    @app.get(
+        "/v1/readings",
+        response_model=ReadingsOut,
+        response_model_exclude_unset=True,
+        dependencies=read_auth,
+    )
+    async def readings() -> dict[str, Any]:
+        """One reading of every sensor and encoder and the stage position (moves nothing).
+
+        409 while a run is active.
+        """
+        return await _await(daemon.read(), "reading")
+
+    @app.post(
+        "/v1/stage/move",
+        response_model=MoveOut,
+        dependencies=write_auth,
+        responses={409: {"description": "a run is active"}, 422: {"description": "bad target"}},
+    )
+    async def move(req: MoveIn) -> dict[str, Any]:
+        """Move the stage; 200 once in position.
+
+        ``frame: orthogonal`` takes ``to_mm`` as r in the O-XGH frame of run
+        ``compensation`` — origin at the stage's machine zero, X along the stage
+        X, G in the stage's XY plane — and commands C·r, C being that run's
+        ``compensation.matrix``. The command is checked against travel before
+        anything moves (422 naming the axis). Closed loop on the encoders.
+        """
+        plan = await asyncio.to_thread(daemon.plan_move, req.to_mm, req.frame, req.compensation)
+        return await _await(daemon.move(plan), "move")
+
+    return app

@@ -1,0 +1,620 @@
+"""The daemon's state machine: one bench, one active run at a time.
+
+States (SPEC §8). The daemon is ``idle``, ``running`` or ``paused`` (a run is
+active from its 202 until its worker job returns — queued and paused
+included), or ``error`` (idle, but the last hardware operation failed; the
+next one that succeeds clears it). A run is ``queued`` until the worker
+starts it, then ``running`` / ``paused``, and ends ``completed`` (only once
+its results.json is written and the daemon is idle again — both change under
+one lock), ``failed`` or ``aborted``.
+
+Everything here is called from HTTP handlers and returns at once; device
+access is queued to the :class:`~orthod.daemon.worker.BenchWorker`. The one
+exception is an abort, which must not wait behind the run it stops: it calls
+``RunControl.abort``, whose stage stop (feed hold + reset) the device
+interface makes safe from any thread.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from drivers.base import AXES, Bench
+from drivers.errors import DeviceError, SensorOutOfRange
+from orthod.config import (
+    BenchConfig,
+    CampaignConfig,
+    LoadedCampaign,
+    campaign_from_data,
+    resolved_campaign_dict,
+)
+from orthod.daemon.feed import EventFeed
+from orthod.daemon.runs import RunRecord, count_sample_rows, created_from_dir_name, scan_runs
+from orthod.daemon.worker import BenchWorker
+from orthod.errors import ConfigError, RunFailed, UserInputError
+from orthod.plan import check_campaign
+from orthod.runner import execute, plan_or_raise
+from orthod.sequencer import Progress, RunControl
+from orthod.store import atomic_write_text, new_run_dir
+
+log = logging.getLogger("orthod.daemon")
+
+#: closed-loop moves (``POST /v1/stage/move``): "in position" per SPEC §5
+MOVE_TOLERANCE_MM = 0.001
+MOVE_MAX_CORRECTIONS = 5
+
+
+class DaemonError(Exception):
+    """A refusal with its HTTP status; ``extra`` goes into the JSON body."""
+
+    status_code = 400
+
+    def __init__(self, detail: str, **extra: Any) -> None:
+        super().__init__(detail)
+        self.detail = detail
+        self.extra = extra
+
+
+class NotFound(DaemonError):
+    status_code = 404
+
+
+class Conflict(DaemonError):
+    status_code = 409
+
+
+class Invalid(DaemonError):
+    status_code = 422
+
+
+class Unavailable(DaemonError):
+    status_code = 503
+
+
+class HardwareFailed(DaemonError):
+    status_code = 502
+
+
+@dataclass
+class ActiveRun:
+    """The one run the daemon is executing (or about to)."""
+
+    record: RunRecord
+    loaded: LoadedCampaign
+    control: RunControl
+    feed: EventFeed
+    resume: bool
+    ignored_bench: bool
+    started: bool = False
+    finished: threading.Event = field(default_factory=threading.Event)
+
+
+@dataclass(frozen=True)
+class MovePlan:
+    """A checked move: the stage command for a target in a frame."""
+
+    to_mm: tuple[float, float, float]
+    frame: str
+    compensation: str | None
+    command_mm: tuple[float, float, float]
+
+
+def _utc_now() -> str:
+    """Wall time stamp of a live sample event (µs: per-point timing under load)."""
+    return datetime.now(UTC).isoformat(timespec="microseconds")
+
+
+def _trajectory_path(campaign: CampaignConfig, problem: str) -> str:
+    """The field path of the trajectory a plan problem names ("trajectory 'z' point …")."""
+    for i, t in enumerate(campaign.trajectories):
+        if problem.startswith(f"trajectory {t.name!r}"):
+            return f"trajectories[{i}]"
+    return "trajectories"
+
+
+def _config_problems(exc: ConfigError) -> list[dict[str, Any]]:
+    return [{"path": p, "line": line, "reason": r} for p, line, r in exc.problems]
+
+
+class Daemon:
+    """One bench, its runs directory, and the one worker that touches the bench."""
+
+    def __init__(self, bench_cfg: BenchConfig, bench: Bench, runs_dir: Path) -> None:
+        self.bench_cfg = bench_cfg
+        self.runs_dir = Path(runs_dir)
+        self.runs_dir.mkdir(parents=True, exist_ok=True)
+        self.worker = BenchWorker(bench)
+        self._lock = threading.Lock()
+        self._runs: dict[str, RunRecord] = scan_runs(self.runs_dir)
+        self._active: ActiveRun | None = None
+        self._error = ""
+        self._shutting_down = False
+        self._moving = False
+
+    @property
+    def bench(self) -> Bench:
+        return self.worker.bench
+
+    def start(self) -> None:
+        self.worker.start()
+
+    # -- reading state -------------------------------------------------------
+    def status(self) -> dict[str, Any]:
+        """``GET /v1/status``."""
+        with self._lock:
+            active = self._active
+            if active is not None:
+                rec = active.record
+                paused = active.control.paused and not active.control.aborted
+                return {
+                    "state": "paused" if paused else "running",
+                    "run": rec.id,
+                    "progress": {"done": rec.done, "total": rec.total},
+                }
+            doc: dict[str, Any] = {
+                "state": "error" if self._error else "idle",
+                "run": None,
+                "progress": {"done": 0, "total": 0},
+            }
+            if self._error:
+                doc["error"] = self._error
+            return doc
+
+    def list_runs(self) -> list[dict[str, Any]]:
+        """``GET /v1/runs``: every run, oldest first."""
+        with self._lock:
+            return [r.to_json() for r in sorted(self._runs.values(), key=lambda r: r.id)]
+
+    def get_run(self, run_id: str) -> dict[str, Any]:
+        with self._lock:
+            return self._record(run_id).to_json()
+
+    def _record(self, run_id: str) -> RunRecord:
+        rec = self._runs.get(run_id)
+        if rec is None:
+            raise NotFound(f"no run {run_id!r} under {self.runs_dir}")
+        return rec
+
+    def run_dir(self, run_id: str) -> Path:
+        with self._lock:
+            return self._record(run_id).path
+
+    def results_path(self, run_id: str) -> Path:
+        """results.json of a run; 404 until it exists."""
+        path = self.run_dir(run_id) / "results.json"
+        if not path.is_file():
+            raise NotFound(f"run {run_id!r} has no results.json (yet)")
+        return path
+
+    def feed_for(self, run_id: str) -> tuple[EventFeed | None, dict[str, Any]]:
+        """The live feed of a run if it is active (else None), and its record."""
+        with self._lock:
+            rec = self._record(run_id)
+            active = self._active
+            feed = active.feed if active is not None and active.record is rec else None
+            return feed, rec.to_json()
+
+    # -- runs ----------------------------------------------------------------
+    def submit(self, data: Any) -> RunRecord:
+        """``POST /v1/runs``: validate, check the plan, reserve the run directory, queue."""
+        ignored_bench = isinstance(data, dict) and "bench" in data
+        if ignored_bench:
+            # The daemon's own bench runs every campaign; whatever this names is ignored.
+            data = {k: v for k, v in data.items() if k != "bench"}
+        try:
+            campaign = campaign_from_data(data, source="campaign")
+        except ConfigError as exc:
+            raise Invalid(f"invalid campaign: {exc}", problems=_config_problems(exc)) from None
+        loaded = LoadedCampaign(campaign=campaign, bench=self.bench_cfg, path=Path("<request>"))
+        plan = check_campaign(campaign, self.bench_cfg)
+        if plan.problems:
+            problems = [
+                {"path": _trajectory_path(campaign, text), "line": None, "reason": text}
+                for text in plan.problems
+            ]
+            raise Invalid(
+                "the campaign cannot run as planned on this bench; nothing was moved:\n  "
+                + "\n  ".join(f"{p['path']}: {p['reason']}" for p in problems),
+                problems=problems,
+            )
+        resolved = resolved_campaign_dict(loaded)
+        with self._lock:
+            self._refuse_if_busy()
+            path = new_run_dir(self.runs_dir, campaign.name)
+            # campaign.yaml first: a daemon that dies before the run starts leaves it resumable
+            atomic_write_text(path / "campaign.yaml", yaml.safe_dump(resolved, sort_keys=False))
+            rec = RunRecord(
+                id=path.name,
+                name=campaign.name,
+                created=created_from_dir_name(path),
+                path=path,
+                state="queued",
+                done=0,
+                total=plan.total_points,
+            )
+            self._runs[rec.id] = rec
+            active = self._activate(rec, loaded, resume=False, ignored_bench=ignored_bench)
+        self.worker.submit(lambda bench: self._execute(bench, active))
+        return rec
+
+    def _refuse_if_busy(self) -> None:
+        if self._shutting_down:
+            raise Unavailable("the daemon is shutting down")
+        if self._active is not None:
+            raise Conflict(
+                f"run {self._active.record.id!r} is active ({self._active.record.state}); "
+                "one campaign at a time",
+                run=self._active.record.id,
+            )
+
+    def _activate(
+        self, rec: RunRecord, loaded: LoadedCampaign, *, resume: bool, ignored_bench: bool
+    ) -> ActiveRun:
+        active = ActiveRun(rec, loaded, RunControl(), EventFeed(), resume, ignored_bench)
+        self._active = active
+        active.feed.publish("state", rec.to_json())
+        return active
+
+    def resume_failed(self, run_id: str) -> RunRecord:
+        """Continue a failed or aborted run in its own directory (execute(resume_dir=))."""
+        with self._lock:
+            rec = self._record(run_id)
+            if rec.state not in ("failed", "aborted"):
+                raise Conflict(
+                    f"run {run_id!r} is {rec.state}; only a paused, failed or aborted run resumes"
+                )
+            path = rec.path
+        stored_file = path / "campaign.yaml"
+        try:
+            stored = yaml.safe_load(stored_file.read_text(encoding="utf-8"))
+        except (OSError, yaml.YAMLError) as exc:
+            raise Conflict(f"run {run_id!r}: cannot read its campaign.yaml: {exc}") from None
+        if not isinstance(stored, dict):
+            raise Conflict(f"run {run_id!r}: its campaign.yaml is not a campaign")
+        try:
+            campaign = campaign_from_data(
+                {k: v for k, v in stored.items() if k != "bench"}, source=str(stored_file)
+            )
+        except ConfigError as exc:
+            raise Conflict(f"run {run_id!r}: {exc}") from None
+        loaded = LoadedCampaign(campaign=campaign, bench=self.bench_cfg, path=stored_file)
+        resolved = yaml.safe_load(yaml.safe_dump(resolved_campaign_dict(loaded), sort_keys=False))
+        if resolved != stored:
+            raise Conflict(
+                f"run {run_id!r} was made on a different bench than this daemon's "
+                f"{self.bench_cfg.name!r}: it resumes only on its own bench"
+            )
+        try:
+            plan_or_raise(loaded)
+        except UserInputError as exc:
+            raise Conflict(f"run {run_id!r}: {exc}") from None
+        with self._lock:
+            self._refuse_if_busy()
+            if rec.state not in ("failed", "aborted"):
+                raise Conflict(f"run {run_id!r} is {rec.state}")
+            rec.state, rec.reason = "queued", ""
+            active = self._activate(rec, loaded, resume=True, ignored_bench=False)
+        self.worker.submit(lambda bench: self._execute(bench, active))
+        return rec
+
+    def _require_active(self, run_id: str) -> ActiveRun:
+        rec = self._record(run_id)
+        active = self._active
+        if active is None or active.record is not rec:
+            raise Conflict(f"run {run_id!r} is not active (it is {rec.state})")
+        return active
+
+    def pause(self, run_id: str) -> dict[str, Any]:
+        """Pause at the next checkpoint (between points)."""
+        with self._lock:
+            active = self._require_active(run_id)
+            if active.control.aborted:
+                raise Conflict(f"run {run_id!r} is being aborted")
+            active.control.pause()
+            active.record.state = "paused"
+            active.feed.publish("state", active.record.to_json())
+            return active.record.to_json()
+
+    def resume(self, run_id: str) -> dict[str, Any]:
+        """Resume a paused run, or continue a failed / aborted one in its directory."""
+        with self._lock:
+            rec = self._record(run_id)
+            active = self._active
+            if active is not None and active.record is rec:
+                if active.control.aborted:
+                    raise Conflict(f"run {run_id!r} is being aborted")
+                active.control.resume()
+                rec.state = "running" if active.started else "queued"
+                active.feed.publish("state", rec.to_json())
+                return rec.to_json()
+        return self.resume_failed(run_id).to_json()
+
+    def abort(self, run_id: str, reason: str = "aborted by API") -> ActiveRun:
+        """Abort the active run and stop the stage at once; the run ends ``aborted``."""
+        with self._lock:
+            active = self._require_active(run_id)
+            active.record.state = "aborted"
+            active.feed.publish("state", active.record.to_json())
+        active.control.abort(reason)
+        return active
+
+    # -- the worker's run job -----------------------------------------------
+    def _execute(self, bench: Bench, active: ActiveRun) -> None:
+        rec = active.record
+        feed = active.feed
+
+        def listener(event: dict) -> None:
+            kind = str(event.get("event", "event"))
+            if kind == "sample":
+                with self._lock:
+                    rec.done = int(event.get("done", rec.done))
+                feed.publish("sample", {"t": _utc_now(), **event})
+            else:
+                feed.publish(kind, event)
+
+        def on_store(store: Any) -> None:
+            store.listeners.append(listener)
+            if active.ignored_bench:
+                store.event(
+                    "warning",
+                    message="the campaign's bench key was ignored: the run uses the daemon's "
+                    f"bench {self.bench_cfg.name!r}",
+                )
+
+        def progress(p: Progress) -> None:
+            with self._lock:
+                rec.done, rec.total = p.done, p.total
+            feed.publish(
+                "progress",
+                {"done": p.done, "total": p.total, "trajectory": p.trajectory, "eta_s": p.eta_s},
+            )
+
+        with self._lock:
+            active.started = True
+            if rec.state == "queued":
+                rec.state = "paused" if active.control.paused else "running"
+                feed.publish("state", rec.to_json())
+        error = ""
+        try:
+            outcome = execute(
+                active.loaded,
+                resume_dir=rec.path if active.resume else None,
+                run_dir=None if active.resume else rec.path,
+                control=active.control,
+                progress=progress,
+                on_store=on_store,
+                bench=bench,
+                interrupted_status="aborted",
+            )
+            state = outcome.status if outcome.status in ("completed", "aborted") else "failed"
+            reason = outcome.reason
+            if state == "failed":
+                error = reason or "the run failed on hardware"
+        except UserInputError as exc:
+            state, reason = "failed", str(exc)
+        except (RunFailed, DeviceError) as exc:
+            state, reason = "failed", str(exc)
+            error = reason
+        except Exception as exc:
+            log.exception("run %s failed", rec.id)
+            state, reason = "failed", f"internal error: {exc!r}"
+            error = reason
+        with self._lock:
+            rec.state = state
+            rec.reason = reason if state != "completed" else ""
+            rec.done = count_sample_rows(rec.path / "samples.csv")
+            self._error = error
+            self._active = None
+            feed.publish("state", rec.to_json())
+        feed.close()
+        active.finished.set()
+
+    # -- hardware requests (queued to the worker) ----------------------------
+    def _hardware_request(self, what: str) -> None:
+        with self._lock:
+            if self._shutting_down:
+                raise Unavailable("the daemon is shutting down")
+            if self._active is not None:
+                raise Conflict(
+                    f"{what} refused: run {self._active.record.id!r} is active",
+                    run=self._active.record.id,
+                )
+
+    def _track(self, fut: Future[Any]) -> Future[Any]:
+        """Record the hardware outcome of a request for ``status`` (``error``)."""
+
+        def done(f: Future[Any]) -> None:
+            exc = f.exception()
+            with self._lock:
+                if exc is None:
+                    self._error = ""
+                elif isinstance(exc, DeviceError):
+                    self._error = str(exc)
+
+        fut.add_done_callback(done)
+        return fut
+
+    def read(self) -> Future[dict[str, Any]]:
+        """``GET /v1/readings``: one reading of everything (queued to the worker)."""
+        self._hardware_request("a reading")
+        return self._track(self.worker.submit(read_bench))
+
+    def plan_move(
+        self, to_mm: tuple[float, float, float], frame: str, compensation: str | None
+    ) -> MovePlan:
+        """The stage command for a target, checked against travel before anything moves.
+
+        ``frame: stage``: ``to_mm`` is the command (machine coordinates, mm).
+        ``frame: orthogonal``: ``to_mm`` is r in O-XGH of run ``compensation``,
+        origin at the stage's machine zero, and the command is C·r (SPEC §3).
+        """
+        target = np.asarray(to_mm, dtype=float)
+        if target.shape != (3,) or not np.all(np.isfinite(target)):
+            raise Invalid("to_mm: expected three finite numbers (mm)", field="to_mm")
+        if frame == "orthogonal":
+            if not compensation:
+                raise Invalid(
+                    "compensation: frame orthogonal needs the id of a run whose results "
+                    "hold a compensation",
+                    field="compensation",
+                )
+            c = self.compensation_matrix(compensation)
+            command = c @ target
+        elif frame == "stage":
+            command = target
+        else:
+            raise Invalid(f"frame: {frame!r} is not stage or orthogonal", field="frame")
+        for axis, value in zip(AXES, command, strict=True):
+            lo, hi = self.bench_cfg.travel_mm[axis]
+            if not (lo - 1e-9 <= value <= hi + 1e-9):
+                raise Invalid(
+                    f"target {axis}={value:.4f} mm (after compensation) is outside "
+                    f"travel_mm.{axis} [{lo:g}, {hi:g}]; nothing was moved"
+                    if frame == "orthogonal"
+                    else f"target {axis}={value:.4f} mm is outside travel_mm.{axis} "
+                    f"[{lo:g}, {hi:g}]; nothing was moved",
+                    axis=axis,
+                    value=float(value),
+                    limits=[lo, hi],
+                )
+        return MovePlan(
+            to_mm=tuple(float(v) for v in target),  # type: ignore[arg-type]
+            frame=frame,
+            compensation=compensation if frame == "orthogonal" else None,
+            command_mm=tuple(float(v) for v in command),  # type: ignore[arg-type]
+        )
+
+    def compensation_matrix(self, run_id: str) -> np.ndarray:
+        """C of a run's results.json (``compensation.matrix``)."""
+        import json
+
+        try:
+            path = self.results_path(run_id)
+        except NotFound as exc:
+            raise Invalid(f"compensation: {exc.detail}", field="compensation") from None
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        matrix = (doc.get("compensation") or {}).get("matrix")
+        if matrix is None:
+            why = (doc.get("compensation") or {}).get("reason", "none was computed")
+            raise Invalid(
+                f"compensation: run {run_id!r} has no compensation ({why})", field="compensation"
+            )
+        c = np.asarray(matrix, dtype=float)
+        if c.shape != (3, 3) or not np.all(np.isfinite(c)):
+            raise Invalid(f"compensation: run {run_id!r}: matrix is not 3×3", field="compensation")
+        return c
+
+    def move(self, plan: MovePlan) -> Future[dict[str, Any]]:
+        """``POST /v1/stage/move``: queue the checked move to the worker."""
+        self._hardware_request("a move")
+
+        def job(bench: Bench) -> dict[str, Any]:
+            with self._lock:
+                if self._shutting_down:
+                    raise Unavailable("the daemon is shutting down")
+                self._moving = True
+            try:
+                return move_closed_loop(bench, plan)
+            finally:
+                with self._lock:
+                    self._moving = False
+
+        return self._track(self.worker.submit(job))
+
+    # -- shutdown ------------------------------------------------------------
+    def begin_shutdown(self, reason: str) -> None:
+        """Refuse new work, abort the active run (stage stopped), stop a move in progress.
+
+        Safe from a signal handler: sets flags and events, and stops the stage.
+        """
+        with self._lock:
+            self._shutting_down = True
+            active = self._active
+            moving = self._moving
+        if active is not None:
+            active.control.abort(reason)
+        elif moving and self.bench.stage is not None:
+            try:
+                self.bench.stage.stop()
+            except Exception:  # the move's own error reports it
+                log.exception("stopping the stage at shutdown failed")
+
+    def close(self, timeout: float = 60.0) -> None:
+        """Let the worker end its job (the run's data and stop event are kept), close the bench."""
+        self.begin_shutdown("daemon shutdown")
+        ended = self.worker.stop(timeout)
+        if not ended:
+            log.error("the bench worker did not stop within %.0f s", timeout)
+        self.bench.close()
+
+
+def read_bench(bench: Bench) -> dict[str, Any]:
+    """One reading of everything, as ``orthod devices read --json`` prints it.
+
+    A sensor out of range reads None (null); so do the others when the device
+    names only the first one out of range (an unknown reading is not a guess).
+    """
+    doc: dict[str, Any] = {}
+    if bench.sensors is not None:
+        try:
+            doc["sensors"] = {k: float(v) for k, v in bench.sensors.read().items()}
+        except SensorOutOfRange as exc:
+            readings = getattr(exc, "readings", None) or dict.fromkeys(bench.sensors.names)
+            doc["sensors"] = {k: (None if v is None else float(v)) for k, v in readings.items()}
+            doc["errors"] = [str(exc)]
+    if bench.encoders is not None:
+        doc["encoders"] = {k: float(v) for k, v in bench.encoders.read().items()}
+    if bench.stage is not None:
+        doc["stage"] = dict(zip(AXES, (float(v) for v in bench.stage.position()), strict=True))
+    return doc
+
+
+def move_closed_loop(bench: Bench, plan: MovePlan) -> dict[str, Any]:
+    """Move to the plan's command, then correct on the encoders (if any) until within
+    MOVE_TOLERANCE_MM per axis, as a campaign point does. Machine coordinates, mm."""
+    stage = bench.stage
+    if stage is None:
+        raise DeviceError("the bench has no stage", device=bench.name)
+    target = np.asarray(plan.command_mm, dtype=float)
+    command = target.copy()
+    stage.move_to(tuple(float(v) for v in command))
+    corrections = 0
+    enc = _encoders(bench)
+    while (
+        enc is not None
+        and float(np.max(np.abs(target - enc))) > MOVE_TOLERANCE_MM
+        and corrections < MOVE_MAX_CORRECTIONS
+    ):
+        command = command + (target - enc)
+        stage.check_target(tuple(float(v) for v in command))
+        stage.move_to(tuple(float(v) for v in command))
+        corrections += 1
+        enc = _encoders(bench)
+    error = None if enc is None else (target - enc)
+    return {
+        "frame": plan.frame,
+        "to_mm": list(plan.to_mm),
+        "compensation": plan.compensation,
+        "command_mm": list(plan.command_mm),
+        "in_position": error is None or float(np.max(np.abs(error))) <= MOVE_TOLERANCE_MM,
+        "corrections": corrections,
+        "error_mm": None if error is None else [float(v) for v in error],
+        "encoders": None if enc is None else dict(zip(AXES, (float(v) for v in enc), strict=True)),
+        "stage": dict(zip(AXES, (float(v) for v in stage.position()), strict=True)),
+    }
+
+
+def _encoders(bench: Bench) -> np.ndarray | None:
+    if bench.encoders is None:
+        return None
+    r = bench.encoders.read()
+    return np.array([r[a] for a in AXES], dtype=float)

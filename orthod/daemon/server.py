@@ -1,0 +1,194 @@
+"""Starting and stopping ``orthod serve``: bench, worker, uvicorn, signals.
+
+SIGTERM (and Ctrl-C) is graceful: the active run is aborted at once (stage
+stopped; it ends ``aborted`` with its data and stop event kept), streams
+close, the worker finishes, the bench is closed, and the process exits 0
+(130 for Ctrl-C, SPEC §4).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import signal
+import socket
+import sys
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+
+import uvicorn
+
+from drivers.errors import DeviceError
+from orthod.benchbuild import open_bench
+from orthod.config import BenchConfig, load_bench
+from orthod.daemon.app import create_app
+from orthod.daemon.core import Daemon
+from orthod.errors import RunFailed, UserInputError
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8750
+TOKEN_ENV = "ORTHOD_TOKEN"
+#: how long uvicorn waits for open connections (event streams) at shutdown (s)
+GRACEFUL_TIMEOUT_S = 10
+#: how long the worker may take to end the aborted run at shutdown (s)
+WORKER_STOP_TIMEOUT_S = 120.0
+#: GIL switch interval of the daemon process (s); see serve()
+SWITCH_INTERVAL_S = 0.0005
+
+
+@dataclass(frozen=True)
+class ServeOptions:
+    """``orthod serve`` options."""
+
+    bench_file: Path
+    host: str = DEFAULT_HOST
+    port: int = DEFAULT_PORT
+    token: str | None = None
+    runs_dir: Path = Path("runs")
+    public_read: bool = False
+    log_level: str = "info"
+
+
+def is_loopback(host: str) -> bool:
+    """True when every address ``host`` names is a loopback address."""
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        pass
+    if not host:
+        return False
+    try:
+        infos = socket.getaddrinfo(host, None)
+    except OSError:
+        return False
+    return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
+
+
+def read_token(token_file: Path | None, env: dict[str, str] | None = None) -> str | None:
+    """The token from ``--token-file`` (stripped) or ``ORTHOD_TOKEN``; None if neither."""
+    env = os.environ if env is None else env
+    if token_file is not None:
+        try:
+            token = Path(token_file).read_text(encoding="utf-8").strip()
+        except OSError as exc:
+            raise UserInputError(f"--token-file {token_file}: cannot read: {exc}") from None
+        if not token:
+            raise UserInputError(f"--token-file {token_file}: the file is empty")
+        return token
+    token = env.get(TOKEN_ENV, "").strip()
+    return token or None
+
+
+def check_bind(host: str, token: str | None) -> None:
+    """Refuse (exit 2) a non-loopback bind without a token."""
+    if token is None and not is_loopback(host):
+        raise UserInputError(
+            f"--host {host}: binding to a non-loopback address needs a token "
+            f"(--token-file FILE or {TOKEN_ENV}); refusing to start"
+        )
+
+
+class _Server(uvicorn.Server):
+    """uvicorn's server, aborting the active run as soon as a stop signal arrives."""
+
+    def __init__(self, config: uvicorn.Config, daemon: Daemon) -> None:
+        super().__init__(config)
+        self.daemon = daemon
+
+    def handle_exit(self, sig: int, frame: FrameType | None) -> None:
+        self.daemon.begin_shutdown(f"daemon shutdown ({signal.Signals(sig).name})")
+        super().handle_exit(sig, frame)
+
+
+def build(options: ServeOptions) -> tuple[Daemon, _Server]:
+    """Load and open the bench, start its worker, make the server (not yet listening)."""
+    check_bind(options.host, options.token)
+    cfg: BenchConfig = load_bench(options.bench_file)
+    try:
+        bench = open_bench(cfg)
+    except DeviceError as exc:
+        raise RunFailed(f"cannot open the bench {cfg.name!r}: {exc}") from exc
+    daemon = Daemon(cfg, bench, options.runs_dir)
+    daemon.start()
+    app = create_app(daemon, token=options.token, public_read=options.public_read)
+    config = uvicorn.Config(
+        app,
+        host=options.host,
+        port=options.port,
+        log_level=options.log_level,
+        access_log=False,
+        timeout_graceful_shutdown=GRACEFUL_TIMEOUT_S,
+        lifespan="off",
+    )
+    return daemon, _Server(config, daemon)
+
+
+def serve(options: ServeOptions) -> int:
+    """Run the daemon in the foreground until SIGTERM or Ctrl-C; returns the exit code."""
+    daemon, server = build(options)
+    # The bench worker waits on devices (sleeps, serial reads) dozens of times per
+    # point; after each wait it needs the GIL back from the event loop serving
+    # clients. CPython hands it over only every switch interval (5 ms default),
+    # which under heavy polling adds up to whole percent of each point.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    received: list[int] = []
+
+    def note(sig: int, frame: FrameType | None) -> None:
+        received.append(sig)
+
+    # uvicorn re-raises the signal that stopped it once it has shut down; land it
+    # here rather than in the default handler, which would kill us with it.
+    previous = {s: signal.signal(s, note) for s in (signal.SIGINT, signal.SIGTERM)}
+    print(
+        f"orthod serve: bench {daemon.bench_cfg.name!r} on http://{options.host}:{options.port} "
+        f"(API docs at /docs); runs in {daemon.runs_dir}",
+        file=sys.stderr,
+        flush=True,
+    )
+    try:
+        server.run()
+    finally:
+        daemon.close(WORKER_STOP_TIMEOUT_S)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return 130 if signal.SIGINT in received else 0
+
+
+class RunningDaemon:
+    """A daemon serving on a background thread (tests, benchmarks): ``url``, ``stop()``."""
+
+    def __init__(self, options: ServeOptions) -> None:
+        self.daemon, self.server = build(options)
+        self._stopped = False
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._sock.bind((options.host, options.port))
+        self.port = self._sock.getsockname()[1]
+        self.url = f"http://{options.host}:{self.port}"
+        self._thread = threading.Thread(
+            target=self.server.run, kwargs={"sockets": [self._sock]}, daemon=True
+        )
+        self._thread.start()
+        while not self.server.started:
+            if not self._thread.is_alive():
+                raise RuntimeError("the daemon's server did not start")
+            threading.Event().wait(0.01)
+
+    def stop(self) -> None:
+        """What SIGTERM does, without a signal. Idempotent."""
+        if self._stopped:
+            return
+        self._stopped = True
+        self.daemon.begin_shutdown("daemon shutdown (stop)")
+        self.server.should_exit = True
+        self._thread.join(GRACEFUL_TIMEOUT_S + 5)
+        self.daemon.close(WORKER_STOP_TIMEOUT_S)
+        self._sock.close()
+
+    def __enter__(self) -> RunningDaemon:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
