@@ -26,6 +26,13 @@ ALARM_V = 5.2  # what the HG-C drives when it has no valid reading
 ENCODINGS = ("offset-binary", "twos-complement")
 
 
+def check_model(model: str) -> str:
+    """A known HG-C model name, or ValueError listing the known ones (config validators)."""
+    if model not in HGC_MODELS:
+        raise ValueError(f"unknown HG-C model {model!r}; known: {', '.join(HGC_MODELS)}")
+    return model
+
+
 @dataclass(frozen=True)
 class ChannelScale:
     """reading_mm = sign·(offset_mm + mm_per_volt·V)."""

@@ -11,7 +11,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from drivers.analog import HGC_MODELS, ChannelScale, preset_scale
+from drivers.analog import ChannelScale, check_model, preset_scale
 
 
 class _Strict(BaseModel):
@@ -37,12 +37,9 @@ class HgcChannel(_Strict):
     offset_mm: float | None = None
     sign: Literal[1, -1] = 1
 
-    @field_validator("model")
-    @classmethod
-    def _model(cls, v: str | None) -> str | None:
-        if v is not None and v not in HGC_MODELS:
-            raise ValueError(f"unknown HG-C model {v!r}; known: {', '.join(HGC_MODELS)}")
-        return v
+    _model = field_validator("model")(
+        classmethod(lambda cls, v: None if v is None else check_model(v))
+    )
 
     @model_validator(mode="after")
     def _scale_given(self) -> HgcChannel:
@@ -125,7 +122,7 @@ class DroAsciiConfig(_Strict):
     bus: str
 
 
-def _check_travel(v: dict[str, Range]) -> dict[str, Range]:
+def check_travel(v: dict[str, Range]) -> dict[str, Range]:
     missing = {"x", "y", "z"} - set(v)
     if missing:
         raise ValueError(f"travel_mm needs x, y and z (missing {sorted(missing)})")
@@ -142,7 +139,7 @@ class GrblConfig(_Strict):
     travel_mm: dict[Literal["x", "y", "z"], Range]
     home_on_start: bool = False
 
-    _travel = field_validator("travel_mm")(classmethod(lambda cls, v: _check_travel(v)))
+    _travel = field_validator("travel_mm")(classmethod(lambda cls, v: check_travel(v)))
 
 
 SensorsConfig = HgcModbusAiConfig

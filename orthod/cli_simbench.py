@@ -10,10 +10,8 @@ run anything against it (``orthod devices read OUT.yaml``,
 
 from __future__ import annotations
 
-import os
 import signal
 import sys
-import tempfile
 import threading
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -23,21 +21,7 @@ import yaml
 
 from orthod.config import BenchConfig, load_bench
 from orthod.errors import UserInputError
-
-
-def write_atomically(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temp file and a rename: readers never see half."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+from orthod.store import atomic_write_text
 
 
 def bench_yaml(bench: dict[str, Any], source: Path) -> str:
@@ -102,7 +86,7 @@ def simbench(
             raise UserInputError(f"--port-base {port_base}: {exc}") from None
         bench = wire.bench_dict()
         BenchConfig.model_validate(bench)  # what we hand out must load
-        write_atomically(write_bench, bench_yaml(bench, bench_sim))
+        atomic_write_text(write_bench, bench_yaml(bench, bench_sim))
         for bus, url in wire.urls.items():
             typer.echo(f"{bus:<7} {url}")
         typer.echo(f"bench   {write_bench}")

@@ -65,6 +65,7 @@ def fsync_write(fh: io.TextIOBase, text: str) -> None:
 def atomic_write_text(path: Path, text: str) -> None:
     """Write via a temp file in the same directory and rename over the target."""
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:

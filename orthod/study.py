@@ -39,7 +39,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, RootModel, field_validator, model_validator
 
-from drivers.analog import HGC_MODELS, volts_step
+from drivers.analog import HGC_MODELS, check_model, volts_step
 from orthod.config import AXIS_DIRECTIONS, AnalysisConfig, read_yaml, validation_problems
 from orthod.errors import ConfigError
 from orthod.estimate.analysis import TrajectorySamples, analyze
@@ -278,12 +278,7 @@ class McSensors(_Strict):
     )
     adc: bool = Field(True, description="quantise readings as the 16-bit ADC does")
 
-    @field_validator("model")
-    @classmethod
-    def _model(cls, v: str) -> str:
-        if v not in HGC_MODELS:
-            raise ValueError(f"unknown sensor model {v!r}; known: {', '.join(HGC_MODELS)}")
-        return v
+    _model = field_validator("model")(classmethod(lambda cls, v: check_model(v)))
 
 
 class McGaugeBlock(_Strict):

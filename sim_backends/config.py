@@ -12,7 +12,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from drivers.analog import HGC_MODELS
+from drivers.analog import check_model
+from drivers.config import check_travel
 from sim_backends.wire.faults import WireFaults
 
 
@@ -49,16 +50,7 @@ class SimStage(_Strict):
     settle_s: float = Field(0.05, ge=0, description="time for vibration to die out after a move")
     home_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
-    @field_validator("travel_mm")
-    @classmethod
-    def _travel(cls, v: dict[str, Range]) -> dict[str, Range]:
-        missing = {"x", "y", "z"} - set(v)
-        if missing:
-            raise ValueError(f"travel_mm needs x, y and z (missing {sorted(missing)})")
-        for axis, (lo, hi) in v.items():
-            if not lo < hi:
-                raise ValueError(f"travel_mm.{axis}: lower limit must be below upper")
-        return v
+    _travel = field_validator("travel_mm")(classmethod(lambda cls, v: check_travel(v)))
 
 
 class SimSensors(_Strict):
@@ -72,12 +64,7 @@ class SimSensors(_Strict):
     input_range_v: Range = (-5.0, 5.0)
     read_time_s: float = Field(0.002, ge=0, description="time one read of all three takes")
 
-    @field_validator("model")
-    @classmethod
-    def _model(cls, v: str) -> str:
-        if v not in HGC_MODELS:
-            raise ValueError(f"unknown sensor model {v!r}; known: {', '.join(HGC_MODELS)}")
-        return v
+    _model = field_validator("model")(classmethod(lambda cls, v: check_model(v)))
 
 
 class SimEncoders(_Strict):
