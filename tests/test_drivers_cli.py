@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+from rtu_frames import rtu
 
 from drivers.testing import FakeTransport
 from orthod.cli_devices import devices_app  # noqa: F401 - the lead registers it in orthod.cli
@@ -20,20 +21,6 @@ def run_cli(args: list[str], capsys) -> tuple[int, str, str]:
     code = main(["devices", *args])
     out, err = capsys.readouterr()
     return code, out, err
-
-
-def crc(body: bytes) -> bytes:
-    reg = 0xFFFF
-    for b in body:
-        reg ^= b
-        for _ in range(8):
-            reg = (reg >> 1) ^ 0xA001 if reg & 1 else reg >> 1
-    return bytes([reg & 0xFF, reg >> 8])
-
-
-def rtu(hexstr: str) -> bytes:
-    body = bytes.fromhex(hexstr)
-    return body + crc(body)
 
 
 class ScriptedDevice:

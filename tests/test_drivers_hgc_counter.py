@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+from rtu_frames import rtu
 
 from drivers.analog import ChannelScale, volts_to_raw
 from drivers.bus import Bus
@@ -11,20 +12,6 @@ from drivers.counter import ModbusCounter, counts_from_registers
 from drivers.errors import SensorOutOfRange
 from drivers.hgc import AiChannel, HgcModbusAi
 from drivers.testing import FakeTransport
-
-
-def crc(body: bytes) -> bytes:
-    reg = 0xFFFF
-    for b in body:
-        reg ^= b
-        for _ in range(8):
-            reg = (reg >> 1) ^ 0xA001 if reg & 1 else reg >> 1
-    return bytes([reg & 0xFF, reg >> 8])
-
-
-def rtu(hexstr: str) -> bytes:
-    body = bytes.fromhex(hexstr)
-    return body + crc(body)
 
 
 def regs_hex(*values: int) -> str:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+from rtu_frames import rtu
 
 from drivers.bus import Bus, WireLog
 from drivers.errors import (
@@ -14,21 +15,6 @@ from drivers.errors import (
 )
 from drivers.modbus import ModbusRtuMaster, crc16, read_request_frame
 from drivers.testing import FakeTransport
-
-
-def crc(body: bytes) -> bytes:
-    """Bitwise CRC-16/Modbus, independent of the table-driven one under test."""
-    reg = 0xFFFF
-    for b in body:
-        reg ^= b
-        for _ in range(8):
-            reg = (reg >> 1) ^ 0xA001 if reg & 1 else reg >> 1
-    return bytes([reg & 0xFF, reg >> 8])
-
-
-def rtu(hexstr: str) -> bytes:
-    body = bytes.fromhex(hexstr)
-    return body + crc(body)
 
 
 def make_bus(

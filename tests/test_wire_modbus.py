@@ -15,6 +15,7 @@ from typing import Any
 import minimalmodbus
 import pytest
 import serial
+from rtu_frames import crc
 
 from drivers.analog import ALARM_V, preset_scale, raw_to_volts, volts_to_raw
 from drivers.errors import SensorOutOfRange
@@ -33,18 +34,8 @@ QUIET = {
 }
 
 
-def crc16(data: bytes) -> bytes:
-    """CRC-16/Modbus (poly 0xA001 reflected, init 0xFFFF), low byte first: written from the spec."""
-    crc = 0xFFFF
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = (crc >> 1) ^ 0xA001 if crc & 1 else crc >> 1
-    return bytes([crc & 0xFF, crc >> 8])
-
-
 def frame(body: bytes) -> bytes:
-    return body + crc16(body)
+    return body + crc(body)
 
 
 def transact(sock: socket.socket, request: bytes, expect: int, timeout_s: float = 1.0) -> bytes:
@@ -98,7 +89,7 @@ def test_fc03_reply_is_byte_exact_with_all_eight_channels(wire: WireBench) -> No
     with connect(wire.rs485.url) as sock:
         reply = transact(sock, frame(bytes.fromhex("01 03 0000 0008")), 5 + 16)
     assert reply[:3] == bytes([1, 3, 16])
-    assert reply[-2:] == crc16(reply[:-2])
+    assert reply[-2:] == crc(reply[:-2])
     regs = [int.from_bytes(reply[3 + 2 * i : 5 + 2 * i], "big") for i in range(8)]
     assert regs[:3] == expected_codes(wire)
     # Unused channels read 0 V: mid-scale in offset binary.
@@ -112,7 +103,7 @@ def test_fc04_serves_the_same_channels_as_input_registers(wire: WireBench) -> No
     with connect(wire.rs485.url) as sock:
         r3 = transact(sock, frame(bytes.fromhex("01 03 0000 0003")), 11)
         r4 = transact(sock, frame(bytes.fromhex("01 04 0000 0003")), 11)
-    assert r4[:3] == bytes([1, 4, 6]) and r4[-2:] == crc16(r4[:-2])
+    assert r4[:3] == bytes([1, 4, 6]) and r4[-2:] == crc(r4[:-2])
     assert r3[3:9] == r4[3:9]
 
 
@@ -138,7 +129,7 @@ def test_counter_registers_little_and_big_word_order() -> None:
             w.model.move((12.3456, 0.0007, 49.9999))
             with connect(w.rs485.url) as sock:
                 reply = transact(sock, frame(bytes.fromhex("02 04 0000 0006")), 5 + 12)
-            assert reply[:3] == bytes([2, 4, 12]) and reply[-2:] == crc16(reply[:-2])
+            assert reply[:3] == bytes([2, 4, 12]) and reply[-2:] == crc(reply[:-2])
             regs = [int.from_bytes(reply[3 + 2 * i : 5 + 2 * i], "big") for i in range(6)]
             for axis, counts in enumerate((123456, 7, 499999)):
                 lo, hi = counts & 0xFFFF, counts >> 16
@@ -211,7 +202,7 @@ def test_busy_corrupt_drop_and_disconnect_frames(wire: WireBench) -> None:
     wire.set_faults(WireFaults.model_validate({"sensors": {"corrupt_probability": 1.0}}))
     with connect(wire.rs485.url) as sock:
         bad = transact(sock, req, 11)
-    assert len(bad) == 11 and bad[:3] == bytes([1, 3, 6]) and bad[-2:] != crc16(bad[:-2])
+    assert len(bad) == 11 and bad[:3] == bytes([1, 3, 6]) and bad[-2:] != crc(bad[:-2])
     wire.set_faults(WireFaults.model_validate({"sensors": {"drop_probability": 1.0}}))
     with connect(wire.rs485.url) as sock:
         assert transact(sock, req, 11, timeout_s=0.15) == b""
