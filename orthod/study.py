@@ -45,7 +45,7 @@ from orthod.errors import ConfigError
 from orthod.estimate.analysis import TrajectorySamples, analyze
 from orthod.estimate.batch import analyze_batch, angles_between, pair_indices
 from orthod.estimate.uncertainty import TypeB, closed_form_u, noise_covariance
-from sim_backends.bench import axes_from_angles
+from sim_backends.bench import axes_from_angles, rotation_matrices, rotation_matrix, tilted
 
 Vec3 = tuple[float, float, float]
 PAIR_NAMES = ("xy", "xz", "yz")
@@ -72,21 +72,9 @@ def _check_direction_angles(v: Vec3) -> Vec3:
     return v
 
 
-def rotation_uvw(theta_deg: Vec3) -> np.ndarray:
-    """R = Rw(θw)·Rv(θv)·Ru(θu), active right-handed rotations about U, V, W."""
-    tu, tv, tw = (math.radians(t) for t in theta_deg)
-    cu, su, cv, sv, cw, sw = (
-        math.cos(tu),
-        math.sin(tu),
-        math.cos(tv),
-        math.sin(tv),
-        math.cos(tw),
-        math.sin(tw),
-    )
-    ru = np.array([[1, 0, 0], [0, cu, -su], [0, su, cu]])
-    rv = np.array([[cv, 0, sv], [0, 1, 0], [-sv, 0, cv]])
-    rw = np.array([[cw, -sw, 0], [sw, cw, 0], [0, 0, 1]])
-    return rw @ rv @ ru
+# The rotation convention that reproduces the paper's Tables 2–3 is the
+# simulated bench's own (sim_backends.bench.rotation_matrix): R = Rw·Rv·Ru.
+rotation_uvw = rotation_matrix
 
 
 # -- sensitivity ---------------------------------------------------------------
@@ -342,35 +330,7 @@ class MonteCarloStudy(_Strict):
 
 def _tilted_beams(tilts: np.ndarray) -> np.ndarray:
     """Beam directions (B, 3, 3) [sensor, xyz]: −(e_i tilted by two angles), as BenchModel."""
-    b = tilts.shape[0]
-    out = np.empty((b, 3, 3))
-    for i in range(3):
-        e = np.eye(3)[i]
-        helper = np.array([0.0, 0.0, 1.0]) if abs(e[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-        p1 = np.cross(e, helper)
-        p1 /= np.linalg.norm(p1)
-        p2 = np.cross(e, p1)
-        t1, t2 = np.radians(tilts[:, i, 0]), np.radians(tilts[:, i, 1])
-        v = e + np.tan(t1)[:, None] * p1 + np.tan(t2)[:, None] * p2
-        out[:, i, :] = -v / np.linalg.norm(v, axis=1, keepdims=True)
-    return out
-
-
-def _rotations(theta_deg: np.ndarray) -> np.ndarray:
-    """R = Rw·Rv·Ru for each row of θ (B, 3) deg: (B, 3, 3)."""
-    t = np.radians(theta_deg)
-    c, s = np.cos(t), np.sin(t)
-    b = t.shape[0]
-    ru = np.zeros((b, 3, 3))
-    rv = np.zeros((b, 3, 3))
-    rw = np.zeros((b, 3, 3))
-    ru[:, 0, 0] = 1
-    ru[:, 1, 1], ru[:, 1, 2], ru[:, 2, 1], ru[:, 2, 2] = c[:, 0], -s[:, 0], s[:, 0], c[:, 0]
-    rv[:, 1, 1] = 1
-    rv[:, 0, 0], rv[:, 0, 2], rv[:, 2, 0], rv[:, 2, 2] = c[:, 1], s[:, 1], -s[:, 1], c[:, 1]
-    rw[:, 2, 2] = 1
-    rw[:, 0, 0], rw[:, 0, 1], rw[:, 1, 0], rw[:, 1, 1] = c[:, 2], -s[:, 2], s[:, 2], c[:, 2]
-    return rw @ rv @ ru
+    return -np.stack([tilted(np.eye(3)[i], tilts[:, i, :]) for i in range(3)], axis=1)
 
 
 def simulate_campaigns(
@@ -387,7 +347,7 @@ def simulate_campaigns(
     sens = study.sensors
     tilts = sens.tilt_deg.draw(rng, (n, 3, 2))
     beams = _tilted_beams(tilts)
-    normals = _rotations(study.gauge_block.rotation_deg.draw(rng, (n, 3)))  # columns A, B, C
+    normals = rotation_matrices(study.gauge_block.rotation_deg.draw(rng, (n, 3)))  # columns A, B, C
     nrm = np.swapaxes(normals, 1, 2)  # rows: face normals
     gain = 1.0 / np.abs(np.einsum("bij,bij->bi", beams, nrm))  # (B, 3)
     centre, half_range, _ = HGC_MODELS[sens.model]

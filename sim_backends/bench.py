@@ -34,13 +34,38 @@ from drivers.errors import SensorOutOfRange
 from sim_backends.config import SimConfig
 
 
-def rotation_matrix(theta_deg: tuple[float, float, float]) -> np.ndarray:
-    """R = Rw(θw)·Rv(θv)·Ru(θu): active right-handed rotations about U, V, W."""
-    tu, tv, tw = (math.radians(t) for t in theta_deg)
-    ru = np.array([[1, 0, 0], [0, math.cos(tu), -math.sin(tu)], [0, math.sin(tu), math.cos(tu)]])
-    rv = np.array([[math.cos(tv), 0, math.sin(tv)], [0, 1, 0], [-math.sin(tv), 0, math.cos(tv)]])
-    rw = np.array([[math.cos(tw), -math.sin(tw), 0], [math.sin(tw), math.cos(tw), 0], [0, 0, 1]])
+def rotation_matrices(theta_deg: np.ndarray) -> np.ndarray:
+    """R = Rw(θw)·Rv(θv)·Ru(θu) for θ (…, 3) deg: active right-handed rotations
+    about U, V, W, Ru first. Returns (…, 3, 3)."""
+    t = np.radians(np.asarray(theta_deg, dtype=float))
+    c, s = np.cos(t), np.sin(t)
+    shape = (*t.shape[:-1], 3, 3)
+    ru, rv, rw = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+    ru[..., 0, 0] = rv[..., 1, 1] = rw[..., 2, 2] = 1.0
+    ru[..., 1, 1], ru[..., 1, 2], ru[..., 2, 1], ru[..., 2, 2] = (
+        c[..., 0],
+        -s[..., 0],
+        s[..., 0],
+        c[..., 0],
+    )
+    rv[..., 0, 0], rv[..., 0, 2], rv[..., 2, 0], rv[..., 2, 2] = (
+        c[..., 1],
+        s[..., 1],
+        -s[..., 1],
+        c[..., 1],
+    )
+    rw[..., 0, 0], rw[..., 0, 1], rw[..., 1, 0], rw[..., 1, 1] = (
+        c[..., 2],
+        -s[..., 2],
+        s[..., 2],
+        c[..., 2],
+    )
     return rw @ rv @ ru
+
+
+def rotation_matrix(theta_deg: tuple[float, float, float]) -> np.ndarray:
+    """R = Rw(θw)·Rv(θv)·Ru(θu) of one θ (deg), (3, 3)."""
+    return rotation_matrices(np.asarray(theta_deg, dtype=float))
 
 
 def axes_from_angles(xy_deg: float, xz_deg: float, yz_deg: float) -> np.ndarray:
@@ -52,15 +77,21 @@ def axes_from_angles(xy_deg: float, xz_deg: float, yz_deg: float) -> np.ndarray:
     return np.array([[1.0, cxy, cxz], [0.0, sxy, zy], [0.0, 0.0, zz]])
 
 
-def _tilt(nominal: np.ndarray, tilt_deg: tuple[float, float]) -> np.ndarray:
-    """Tilt a unit vector by two small angles about two axes perpendicular to it."""
+def tilted(nominal: np.ndarray, tilt_deg: np.ndarray) -> np.ndarray:
+    """A unit vector tilted by two angles (…, 2) deg about two axes perpendicular
+    to it (the first ⟂ to both it and W, or U when it lies along W). (…, 3)."""
+    nominal = np.asarray(nominal, dtype=float)
     helper = np.array([0.0, 0.0, 1.0]) if abs(nominal[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
     p1 = np.cross(nominal, helper)
     p1 /= np.linalg.norm(p1)
     p2 = np.cross(nominal, p1)
-    t1, t2 = (math.radians(t) for t in tilt_deg)
-    v = nominal + math.tan(t1) * p1 + math.tan(t2) * p2
-    return v / np.linalg.norm(v)
+    t = np.radians(np.asarray(tilt_deg, dtype=float))
+    v = nominal + np.tan(t[..., :1]) * p1 + np.tan(t[..., 1:2]) * p2
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _tilt(nominal: np.ndarray, tilt_deg: tuple[float, float]) -> np.ndarray:
+    return tilted(nominal, np.asarray(tilt_deg, dtype=float))
 
 
 class BenchModel:
