@@ -57,7 +57,10 @@ sensors:
       # sensor's analog scaling against a gauge:
       mm_per_volt: 6.0
       offset_mm: -15.0
-      sign: 1             # −1 if the reading should grow as the face recedes
+      sign: 1             # choose it so that the reading grows as the stage moves +
+                          # along this sensor's axis (a: x, b: y, c: z); the pre-flight
+                          # range check predicts readings that way, and it keeps the
+                          # measurement frame right-handed
     b: {channel: 1, model: HG-C1050}   # sensor B (reading v)
     c: {channel: 2, model: HG-C1050}   # sensor C (reading w)
     # models: HG-C1030 (30±5), HG-C1050 (50±15), HG-C1100 (100±35),
