@@ -160,7 +160,7 @@ def test_submitted_campaign_completes_with_the_results_of_orthod_run(workdir, cl
 
 
 def test_one_campaign_at_a_time_and_pause_resume_abort_change_state(workdir, serve):
-    d = serve(sim_bench(workdir, time_scale=0.5))
+    d = serve(sim_bench(workdir, time_scale=0.5, **{"stage.home_mm": [21.0, 25.0, 25.0]}))
     c = client(d)
     model, stage = d.daemon.bench.sim_model, d.daemon.bench.stage
     body = demo(workdir)
@@ -434,7 +434,7 @@ def test_compensated_move_with_noise_lands_within_what_its_uncertainty_predicts(
 
 # -- events -------------------------------------------------------------------------
 def test_event_stream_carries_state_progress_every_sample_and_the_run_events(workdir, serve):
-    d = serve(sim_bench(workdir, time_scale=0.05))
+    d = serve(sim_bench(workdir, time_scale=0.05, **{"stage.home_mm": [21.0, 25.0, 25.0]}))
     c = client(d)
     rid = submit(c, demo(workdir))
     assert c.post(f"/v1/runs/{rid}/pause").json()["state"] == "paused"
@@ -494,7 +494,7 @@ def test_hardware_fault_fails_the_run_streams_faults_and_reports_error(workdir, 
 
 
 def test_clients_that_never_read_their_event_stream_do_not_stall_acquisition(workdir, serve):
-    d = serve(sim_bench(workdir, time_scale=0.02))
+    d = serve(sim_bench(workdir, time_scale=0.02, **{"stage.home_mm": [21.0, 25.0, 25.0]}))
     c = client(d)
     t0 = time.monotonic()
     rid = submit(c, demo(workdir))
