@@ -149,6 +149,11 @@ def test_submitted_campaign_completes_with_the_results_of_orthod_run(workdir, cl
     }
     assert served["run"] == {"name": "demo", "dir": rid}
     assert (daemon_dir / "samples.csv").read_bytes() == (local_dir / "samples.csv").read_bytes()
+    # the same run directory: the same files, the report included
+    assert sorted(p.name for p in daemon_dir.iterdir()) == sorted(
+        p.name for p in local_dir.iterdir()
+    )
+    assert (daemon_dir / "report.html").stat().st_size > 1000
     assert yaml.safe_load((daemon_dir / "campaign.yaml").read_text()) == yaml.safe_load(
         (local_dir / "campaign.yaml").read_text()
     )
@@ -297,6 +302,9 @@ def test_without_the_right_token_calls_get_401(workdir, serve):
     rid = submit(c, body)
     assert wait_final(c, rid)["state"] == "completed"
     assert httpx.get(d.url + "/docs").status_code == 200  # the docs stay public
+    paths = httpx.get(d.url + "/openapi.json").json()["paths"]
+    for path in ("/v1/status", "/v1/runs", "/v1/runs/{run_id}/events", "/v1/stage/move"):
+        assert path in paths
 
 
 def test_public_read_opens_reads_but_not_mutating_calls(workdir, serve):

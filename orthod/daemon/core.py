@@ -399,6 +399,8 @@ class Daemon:
             reason = outcome.reason
             if state == "failed":
                 error = reason or "the run failed on hardware"
+            if state == "completed":
+                reason = _build_report(rec.path)
         except UserInputError as exc:
             state, reason = "failed", str(exc)
         except (RunFailed, DeviceError) as exc:
@@ -410,7 +412,7 @@ class Daemon:
             error = reason
         with self._lock:
             rec.state = state
-            rec.reason = reason if state != "completed" else ""
+            rec.reason = reason
             rec.done = count_sample_rows(rec.path / "samples.csv")
             self._error = error
             self._active = None
@@ -555,6 +557,18 @@ class Daemon:
         if not ended:
             log.error("the bench worker did not stop within %.0f s", timeout)
         self.bench.close()
+
+
+def _build_report(run_dir: Path) -> str:
+    """report.html and figures, as ``orthod run`` writes them; "" or why not."""
+    try:
+        from orthod import report
+
+        report.build_report(run_dir)
+    except Exception as exc:  # data and results are safe; say so on the run
+        log.warning("run %s: report not built: %s", run_dir.name, exc)
+        return f"completed; report not built: {exc}"
+    return ""
 
 
 def read_bench(bench: Bench) -> dict[str, Any]:
