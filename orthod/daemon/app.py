@@ -133,12 +133,11 @@ def parse_campaign_body(body: bytes, content_type: str) -> Any:
         raise HTTPException(400, f"invalid YAML: {exc}") from None
 
 
-def _guard(token: str | None, enabled: bool) -> Callable[..., None]:
+def _guard(token: str) -> Callable[..., None]:
+    """A dependency refusing (401) a request without ``Authorization: Bearer <token>``."""
     bearer = HTTPBearer(auto_error=False)
 
     def check(creds: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
-        if not enabled or token is None:
-            return
         given = creds.credentials if creds is not None else ""
         if not hmac.compare_digest(given.encode(), token.encode()):
             raise HTTPException(
@@ -169,22 +168,18 @@ def create_app(daemon: Daemon, *, token: str | None = None, public_read: bool = 
         version="1",
         max_body_size=MAX_BODY_BYTES,
     )
-    read_auth = [Depends(_guard(token, not public_read))]
-    write_auth = [Depends(_guard(token, True))]
+    write_auth = [Depends(_guard(token))] if token else []
+    read_auth = [] if public_read else write_auth
 
     @app.exception_handler(DaemonError)
     async def daemon_error(request: Request, exc: DaemonError) -> JSONResponse:
         return JSONResponse({"detail": exc.detail, **exc.extra}, status_code=exc.status_code)
 
-    @app.get(
-        "/v1/status",
-        response_model=StatusOut,
-        response_model_exclude_unset=True,
-        dependencies=read_auth,
-    )
-    async def status() -> dict[str, Any]:
+    @app.get("/v1/status", response_model=StatusOut, dependencies=read_auth)
+    async def status() -> Response:
         """The daemon's state, its active run and that run's progress."""
-        return daemon.status()
+        # the most polled call: encoded directly, skipping response validation
+        return Response(json.dumps(daemon.status()), media_type="application/json")
 
     @app.post(
         "/v1/runs",

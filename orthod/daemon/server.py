@@ -34,6 +34,8 @@ TOKEN_ENV = "ORTHOD_TOKEN"
 GRACEFUL_TIMEOUT_S = 10
 #: how long the worker may take to end the aborted run at shutdown (s)
 WORKER_STOP_TIMEOUT_S = 120.0
+#: GIL switch interval of the daemon process (s); see serve()
+SWITCH_INTERVAL_S = 0.0005
 
 
 @dataclass(frozen=True)
@@ -126,6 +128,10 @@ def build(options: ServeOptions) -> tuple[Daemon, _Server]:
 def serve(options: ServeOptions) -> int:
     """Run the daemon in the foreground until SIGTERM or Ctrl-C; returns the exit code."""
     daemon, server = build(options)
+    # The bench worker waits on its devices (sleeps, serial reads) many times per
+    # point and each time needs the GIL back from the event loop serving clients;
+    # CPython forces a hand-over only every switch interval (5 ms by default).
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     received: list[int] = []
 
     def note(sig: int, frame: FrameType | None) -> None:
