@@ -79,3 +79,18 @@ def test_check_prints_the_plan_and_moves_nothing(workdir, cli):
     assert "75 points" in out
     assert "x: 25 points from (21.400, 25.000, 25.000) to (28.600, 25.000, 25.000)" in out
     assert not (workdir / "runs").exists()
+
+
+def test_run_files_are_readable_by_the_group_and_others(workdir, cli):
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        assert cli("run", "campaign-demo.yaml")[0] == 0
+    finally:
+        os.umask(old)
+    run = _run_dir(workdir)
+    for f in run.iterdir():
+        mode = stat.S_IMODE(f.stat().st_mode)
+        assert mode == 0o644, (f.name, oct(mode))
