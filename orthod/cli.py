@@ -107,11 +107,31 @@ def run(
     loaded = load_campaign(campaign)
     control = RunControl()
 
-    def on_sigint(signum, frame):
+    def on_interrupt(signum, frame):
         control.abort("interrupted (Ctrl-C)")
 
-    previous = signal.signal(signal.SIGINT, on_sigint)
-    prev_term = signal.signal(signal.SIGTERM, on_sigint)
+    def on_pause(signum, frame):
+        if not control.paused:
+            control.pause()
+            err("\npausing after this point (Ctrl-Z again or SIGUSR2 resumes, Ctrl-C stops)")
+
+    def on_resume(signum, frame):
+        if control.paused:
+            control.resume()
+            err("\nresuming")
+
+    def on_toggle(signum, frame):
+        # Ctrl-Z must not freeze the process mid-move: it pauses between points.
+        (on_resume if control.paused else on_pause)(signum, frame)
+
+    handlers = {
+        signal.SIGINT: on_interrupt,
+        signal.SIGTERM: on_interrupt,
+        signal.SIGTSTP: on_toggle,
+        signal.SIGUSR1: on_pause,
+        signal.SIGUSR2: on_resume,
+    }
+    previous = {sig: signal.signal(sig, handler) for sig, handler in handlers.items()}
     try:
         outcome = execute(
             loaded,
@@ -121,8 +141,8 @@ def run(
             wire_log=str(wire_log) if wire_log else None,
         )
     finally:
-        signal.signal(signal.SIGINT, previous)
-        signal.signal(signal.SIGTERM, prev_term)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     err(f"run directory: {outcome.run_dir}")
     if outcome.status == "completed":
         if json_out:

@@ -276,3 +276,25 @@ def test_ctrl_c_stops_a_long_move_at_once(workdir):
     events = read_events(run / "events.jsonl")
     assert events[-1]["status"] == "interrupted"
     assert any(e["event"] == "stage_stopped" for e in events)
+
+
+def test_pause_and_resume_from_the_command_line_by_signal(workdir):
+    _bench(workdir, time_scale=0.05)
+    _campaign(workdir)
+    proc = _start_run(workdir)
+    run = _wait_rows(workdir, 5, proc)
+    proc.send_signal(signal.SIGTSTP)  # Ctrl-Z: pause between points, never mid-move
+    deadline = time.monotonic() + 10
+    while not any(e["event"] == "pause" for e in read_events(run / "events.jsonl")):
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.01)
+    held = len(read_samples(run / "samples.csv"))
+    time.sleep(0.5)
+    assert len(read_samples(run / "samples.csv")) == held
+    proc.send_signal(signal.SIGUSR2)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "pausing after this point" in err and "resuming" in err
+    kinds = [e["event"] for e in read_events(run / "events.jsonl")]
+    assert kinds.index("pause") < kinds.index("resume")
+    assert len(read_samples(run / "samples.csv")) == 75
