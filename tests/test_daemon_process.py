@@ -159,3 +159,18 @@ def test_a_run_active_when_the_daemon_died_is_failed_on_restart_and_resumes(work
         kinds = [e["event"] for e in read_events(runs / rid / "events.jsonl")]
         assert kinds.count("start") == 1 and kinds.count("resume_run") == 1
         assert c.post(f"/v1/runs/{rid}/resume").status_code == 409  # completed stays so
+
+
+def test_a_token_file_others_can_read_is_warned_about(tmp_path, capsys):
+    from orthod.daemon.server import read_token
+
+    token = tmp_path / "token"
+    token.write_text("s3cret\n")
+    token.chmod(0o600)
+    assert read_token(token, env={}) == "s3cret"
+    assert "readable by others" not in capsys.readouterr().err
+    token.chmod(0o644)
+    assert read_token(token, env={}) == "s3cret"
+    assert "chmod 600" in capsys.readouterr().err
+    assert read_token(None, env={"ORTHOD_TOKEN": " t "}) == "t"
+    assert read_token(None, env={}) is None

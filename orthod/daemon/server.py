@@ -76,6 +76,14 @@ def read_token(token_file: Path | None, env: dict[str, str] | None = None) -> st
             raise UserInputError(f"--token-file {token_file}: cannot read: {exc}") from None
         if not token:
             raise UserInputError(f"--token-file {token_file}: the file is empty")
+        mode = Path(token_file).stat().st_mode
+        if mode & 0o077:
+            # like ssh with a private key: a secret others can read is no secret
+            print(
+                f"warning: --token-file {token_file} is readable by others "
+                f"(mode {mode & 0o777:o}); chmod 600 it",
+                file=sys.stderr,
+            )
         return token
     token = env.get(TOKEN_ENV, "").strip()
     return token or None
