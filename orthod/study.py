@@ -305,6 +305,12 @@ def _default_trajectories() -> list[McTrajectory]:
 
 class MonteCarloStudy(_Strict):
     study: Literal["monte-carlo"]
+    campaign: str | None = Field(
+        None,
+        description="a campaign file on a simulated bench (relative to the study): its "
+        "trajectories, samples per point and analysis, and its bench's stage angles, "
+        "sensors and encoders are the defaults of this study; keys given here override",
+    )
     campaigns: int = Field(2000, ge=10, le=1_000_000)
     seed: int = 0
     stage: McStage = Field(default_factory=McStage)
@@ -489,12 +495,59 @@ def load_study(path: str | Path) -> SensitivityStudy | MonteCarloStudy:
         )
         raise ConfigError(str(p), [("study", lines.get(("study",)), reason)])
     model = SensitivityStudy if kind == "sensitivity" else MonteCarloStudy
+    if kind == "monte-carlo" and data.get("campaign") is not None:
+        data = _merge(_defaults_from_campaign(p, data["campaign"], lines), data)
     from pydantic import ValidationError
 
     try:
         return model.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(str(p), validation_problems(exc, data, lines)) from None
+
+
+def _merge(base: dict, over: dict) -> dict:
+    """``over`` on top of ``base``, mapping by mapping."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _defaults_from_campaign(study_path: Path, campaign: Any, lines: dict) -> dict:
+    """A Monte Carlo study of a given campaign on its simulated bench."""
+    from orthod.config import load_campaign
+
+    line = lines.get(("campaign",))
+    if not isinstance(campaign, str):
+        raise ConfigError(str(study_path), [("campaign", line, "a campaign file path")])
+    path = (study_path.parent / campaign).resolve()
+    if not path.exists():
+        raise ConfigError(str(study_path), [("campaign", line, f"campaign file {path} not found")])
+    loaded = load_campaign(path)
+    sim = loaded.bench.sim
+    if sim is None:
+        raise ConfigError(
+            str(study_path),
+            [("campaign", line, f"{path}: its bench is not simulated (no sim: mapping)")],
+        )
+    c = loaded.campaign
+    return {
+        "stage": {
+            "angles_deg": sim.stage.angles_deg.model_dump(),
+            "positioning_sd_mm": sim.stage.positioning_sd_mm,
+        },
+        "sensors": {"model": sim.sensors.model, "noise_sd_mm": sim.sensors.noise_sd_mm},
+        "encoders": {"enabled": sim.encoders.enabled, "resolution_mm": sim.encoders.resolution_mm},
+        "samples_per_point": c.acquisition.samples_per_point,
+        "trajectories": [
+            {"name": t.name, "direction": t.direction, "step_mm": t.step_mm, "points": t.points}
+            for t in c.trajectories
+        ],
+        "analysis": c.analysis.model_dump(mode="json"),
+    }
 
 
 def run_study(study: SensitivityStudy | MonteCarloStudy) -> dict:
