@@ -19,7 +19,7 @@ import numpy as np
 from drivers.base import AXES, Bench
 from drivers.errors import DeviceError
 from orthod.config import CampaignConfig
-from orthod.plan import Plan, PlannedPoint
+from orthod.plan import Plan, PlannedPoint, approach_point
 from orthod.store import RunStore, Sample
 
 
@@ -253,8 +253,6 @@ class Sequencer:
                 self._checkpoint()
                 self.store.event("trajectory_start", trajectory=traj.name, points=len(todo))
                 if self.campaign.acquisition.approach_mm > 0:
-                    from orthod.plan import approach_point
-
                     appr = approach_point(
                         traj.name,
                         todo[0].target,
