@@ -97,3 +97,23 @@ def test_calibration_uses_only_the_points_the_rejection_kept() -> None:
     assert 5 in res["lines"]["x"]["rejected"]
     got = res["calibration"]["scale_factors"]
     np.testing.assert_allclose([got["u"], got["v"], got["w"]], K_TRUE, rtol=2e-3)
+
+
+def test_two_trajectories_with_jittery_encoders_skip_the_calibration() -> None:
+    # closed-loop positioning leaves ~µm encoder jitter across each line: the
+    # encoder positions then span 3-D, the commanded trajectories do not
+    rng = np.random.default_rng(3)
+    trajs = []
+    for j, name in enumerate("xy"):
+        idx = np.arange(25)
+        cmd = np.full((25, 3), 20.0)
+        cmd[:, j] += 0.3 * idx
+        enc = np.round((cmd + rng.normal(0, 0.0005, cmd.shape)) / 1e-4) * 1e-4
+        s = (enc - 20.0) * 1.001 + rng.normal(0, 0.002, cmd.shape)
+        trajs.append(TrajectorySamples(name=name, index=idx, cmd=cmd, enc=enc, s=s))
+    res = analyze(trajs)
+    assert res["method"]["scale_calibration"] == "none"
+    assert "span 2" in res["method"]["scale_calibration_note"]
+    assert abs(res["angles"]["xy"]["angle_deg"] - 90.0) < 4 * res["angles"]["xy"]["u_deg"]
+    with pytest.raises(EstimationError, match="three independent stage directions"):
+        analyze(trajs, AnalysisConfig(scale_calibration="encoder"))

@@ -154,6 +154,17 @@ def _calibration(
                 "(use scale_calibration: auto or none)"
             )
         return None, "skipped: no encoder readings"
+    # What the trajectories were commanded to span decides, not the encoders'
+    # micrometre jitter across them, which would make any set look 3-D.
+    dirs = np.array([t.stage_direction() for t in trajs])
+    if np.linalg.matrix_rank(dirs, tol=1e-3) < 3:
+        msg = (
+            "scale calibration needs trajectories along three independent stage directions "
+            f"(these {len(trajs)} span {np.linalg.matrix_rank(dirs, tol=1e-3)})"
+        )
+        if mode == "encoder":
+            raise EstimationError(msg + "; or set analysis.scale_calibration: none")
+        return None, f"skipped: {msg}"
     try:
         cal = fit_scale_calibration(points, [t.enc for t in trajs], [f.used for f in fits])
     except EstimationError as exc:
