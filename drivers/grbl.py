@@ -39,6 +39,7 @@ STATUS_QUERY = b"?"
 FEED_HOLD = b"!"
 CYCLE_START = b"~"
 SOFT_RESET = b"\x18"
+BANNER_WAIT_S = 5.0  # SPEC §5: how long a board may take to speak after the port opens
 JOG_CANCEL = b"\x85"
 
 BANNER_PREFIX = "Grbl "
@@ -211,7 +212,7 @@ class GrblStage(Stage):
             # reset on open and boot for seconds: 5 s (SPEC §5). Over a raw socket
             # nothing resets it; a banner sent at connect may have been discarded by
             # pyserial's open, so ask for one (soft reset) sooner.
-            banner_timeout_s = 0.5 if bus.port.startswith("socket://") else 5.0
+            banner_timeout_s = 0.5 if bus.port.startswith("socket://") else BANNER_WAIT_S
         self.banner_timeout_s = banner_timeout_s
         self.poll_interval_s = poll_interval_s
         if home_timeout_s is None:
@@ -363,11 +364,15 @@ class GrblStage(Stage):
         if not self._wait_banner(self.banner_timeout_s):
             # No banner: the board did not reset on open. A soft reset makes it speak.
             self.bus.write(SOFT_RESET, device=self.name, note="soft reset: no banner")
-            if not self._wait_banner(self.banner_timeout_s):
+            # A reset board answers in milliseconds; one still booting gets the
+            # rest of SPEC §5's 5 s, and at least one more second.
+            after_reset_s = max(BANNER_WAIT_S - self.banner_timeout_s, 1.0)
+            if not self._wait_banner(after_reset_s):
                 raise DeviceTimeout(
-                    f"no GRBL banner on {self.bus.port} within {self.banner_timeout_s:g} s "
-                    "of opening nor after a soft reset: check the port, the baud rate "
-                    "(115200) and that the controller runs GRBL 1.1",
+                    f"no GRBL banner on {self.bus.port} within "
+                    f"{self.banner_timeout_s + after_reset_s:g} s of opening, a soft reset "
+                    "included: check the port, the baud rate (115200) and that the "
+                    "controller runs GRBL 1.1",
                     device=self.name,
                     bus=self.bus.name,
                 )
