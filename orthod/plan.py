@@ -83,6 +83,12 @@ def build_plan(campaign: CampaignConfig) -> Plan:
     return Plan(trajectories=trajs)
 
 
+def work_centre(plan: Plan) -> Vec3:
+    """The middle of the box holding every point the campaign visits (mm)."""
+    pts = np.array([p.target for p in plan.all_targets()])
+    return tuple(float(v) for v in 0.5 * (pts.min(axis=0) + pts.max(axis=0)))  # type: ignore[return-value]
+
+
 def check_travel(plan: Plan, travel: dict[str, tuple[float, float]]) -> list[str]:
     problems = []
     for p in plan.all_targets():
@@ -144,7 +150,7 @@ def check_campaign(campaign: CampaignConfig, bench: BenchConfig) -> Plan:
         from drivers.analog import HGC_MODELS
         from sim_backends.bench import BenchModel, predict_readings_mm
 
-        model = BenchModel(bench.sim)
+        model = BenchModel(bench.sim, work_centre_mm=work_centre(plan))
         half = HGC_MODELS[bench.sim.sensors.model][1]
         plan.problems.extend(
             check_sensor_ranges(plan, lambda q: predict_readings_mm(model, np.asarray(q)), half)

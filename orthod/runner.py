@@ -20,7 +20,7 @@ from orthod.config import AnalysisConfig, BenchConfig, LoadedCampaign, resolved_
 from orthod.errors import EstimationError, RunFailed, UserInputError
 from orthod.estimate.analysis import RESULTS_SCHEMA, TrajectorySamples, analyze
 from orthod.estimate.lines import MIN_POINTS
-from orthod.plan import Plan, check_campaign, check_sensor_ranges
+from orthod.plan import Plan, check_campaign, check_sensor_ranges, work_centre
 from orthod.sequencer import Progress, RunControl, Sequencer
 from orthod.store import RunStore, atomic_write_text, read_samples, to_trajectories
 
@@ -199,6 +199,7 @@ def execute(
                     loaded.bench,
                     wire_log=wire_log,
                     on_retry=lambda info: store.event("retry", **info),
+                    work_centre_mm=work_centre(plan),
                 )
         except DeviceError as exc:
             store.event("stop", status="failed", reason=str(exc))

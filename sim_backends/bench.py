@@ -97,7 +97,16 @@ def _tilt(nominal: np.ndarray, tilt_deg: tuple[float, float]) -> np.ndarray:
 class BenchModel:
     """State and physics of one simulated bench. Thread-safe."""
 
-    def __init__(self, cfg: SimConfig, clock: Clock | None = None) -> None:
+    def __init__(
+        self,
+        cfg: SimConfig,
+        clock: Clock | None = None,
+        *,
+        work_centre_mm: tuple[float, float, float] | None = None,
+    ) -> None:
+        """``work_centre_mm``: where the operator centred the sensors when the bench
+        file does not say (``gauge_block.zero_at_mm``): the middle of the volume the
+        campaign visits. Without either, the centre of travel."""
         self.cfg = cfg
         self.clock = clock or Clock()
         self.rng = np.random.default_rng(cfg.seed)
@@ -107,11 +116,12 @@ class BenchModel:
         self.axes = rotation_matrix(st.rotation_deg) @ axes_from_angles(a.xy, a.xz, a.yz)
         self.travel = {ax: tuple(st.travel_mm[ax]) for ax in AXES}
         gb = cfg.gauge_block
-        self.zero = np.array(
-            gb.zero_at_mm
-            if gb.zero_at_mm is not None
-            else [0.5 * (self.travel[ax][0] + self.travel[ax][1]) for ax in AXES]
-        )
+        if gb.zero_at_mm is not None:
+            self.zero = np.array(gb.zero_at_mm, dtype=float)
+        elif work_centre_mm is not None:
+            self.zero = np.array(work_centre_mm, dtype=float)
+        else:
+            self.zero = np.array([0.5 * (self.travel[ax][0] + self.travel[ax][1]) for ax in AXES])
         # Smooth straightness: two perpendicular sinusoids per axis, seeded phases.
         self._straight = []
         for j in range(3):

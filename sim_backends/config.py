@@ -82,8 +82,9 @@ class SimGaugeBlock(_Strict):
     )
     zero_at_mm: tuple[float, float, float] | None = Field(
         None,
-        description="stage position at which every sensor reads mid-range "
-        "(default: the centre of travel)",
+        description="stage position at which every sensor reads mid-range (default: "
+        "the middle of the volume a campaign visits, as an operator would centre the "
+        "sensors; with no campaign, e.g. devices and simbench, the centre of travel)",
     )
 
     @field_validator("size_mm")

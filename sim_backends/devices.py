@@ -100,10 +100,16 @@ class SimStage(Stage):
         self.model.stop()
 
 
-def build_sim_bench(name: str, cfg: SimConfig) -> Bench:
-    """A whole simulated bench (sensors, encoders, stage) on one physical model."""
+def build_sim_bench(
+    name: str, cfg: SimConfig, *, work_centre_mm: tuple[float, float, float] | None = None
+) -> Bench:
+    """A whole simulated bench (sensors, encoders, stage) on one physical model.
+
+    ``work_centre_mm``: see :class:`BenchModel` (where the sensors read mid-range
+    when the bench file does not fix it).
+    """
     clock = SimClock(cfg.time_scale)
-    model = BenchModel(cfg, clock)
+    model = BenchModel(cfg, clock, work_centre_mm=work_centre_mm)
     bench = Bench(
         name=name,
         sensors=SimSensors(model, clock),
