@@ -14,6 +14,7 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 from drivers.errors import TravelLimitError
 
@@ -119,7 +120,7 @@ class Bench:
     sensor_resolution_mm: float = 0.0
     closers: list = field(default_factory=list)
     #: the physical model behind a simulated bench (None on hardware)
-    sim_model: object | None = None
+    sim_model: Any = None
 
     def close(self) -> None:
         for dev in (self.sensors, self.encoders, self.stage):

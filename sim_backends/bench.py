@@ -161,6 +161,13 @@ class BenchModel:
         self.moves = 0
         self.reads = 0
 
+    def centre_sensors_at(self, q: tuple[float, float, float]) -> None:
+        """Re-mount the sensors to read mid-range with the axes at ``q`` — what an
+        operator does before a campaign — unless the bench file fixes the zero."""
+        if self.cfg.gauge_block.zero_at_mm is None:
+            with self._lock:
+                self.zero = np.asarray(q, dtype=float)
+
     # -- stage ---------------------------------------------------------------
     def move(self, target: tuple[float, float, float]) -> float:
         """Move the axes to ``target``; returns the motion time in s.

@@ -17,6 +17,7 @@ import httpx
 import numpy as np
 import pytest
 import yaml
+from spec_examples import MINIMAL_SIM_BENCH, SPEC_CAMPAIGN
 
 from orthod.daemon.server import RunningDaemon, ServeOptions
 from orthod.daemon.testing import wait_until
@@ -523,3 +524,19 @@ def test_clients_that_never_read_their_event_stream_do_not_stall_acquisition(wor
     for s in stuck:
         s.close()
     assert c.get("/v1/status").json()["state"] == "idle"
+
+
+def test_a_minimal_sim_bench_runs_each_campaign_where_it_is(workdir, serve):
+    """Without a fixed sensor zero the simulated operator centres the sensors on
+    each submitted campaign, so the daemon runs what `orthod run` runs."""
+    (workdir / "bench-min.yaml").write_text(MINIMAL_SIM_BENCH)
+    d = serve(workdir / "bench-min.yaml")
+    c = client(d)
+    first = submit(c, SPEC_CAMPAIGN.encode())
+    assert wait_final(c, first)["state"] == "completed"
+    elsewhere = SPEC_CAMPAIGN.replace("start_mm: [5, 5, 5]", "start_mm: [40, 40, 30]")
+    second = submit(c, elsewhere.encode())
+    assert wait_final(c, second)["state"] == "completed"
+    for rid in (first, second):
+        angles = c.get(f"/v1/runs/{rid}/results").json()["angles"]
+        assert abs(angles["xy"]["angle_deg"] - 89.9) < 3 * angles["xy"]["u_deg"]
