@@ -303,7 +303,9 @@ class BenchModel:
     def read_encoders_mm(self) -> np.ndarray:
         res = self.cfg.encoders.resolution_mm
         with self._lock:
-            return np.round(self.actual / res) * res
+            # whole counts of the ruler; the second round drops float noise (24.9992, not
+            # 24.999200000000002), well below any resolution
+            return np.round(np.round(self.actual / res) * res, 9)
 
 
 def predict_readings_mm(model: BenchModel, q: np.ndarray) -> np.ndarray:
