@@ -23,6 +23,12 @@ from orthod.plan import Plan, PlannedPoint, approach_point
 from orthod.store import RunStore, Sample
 
 
+def _within(err_mm: np.ndarray, tolerance_mm: float) -> bool:
+    """Every axis within tolerance; rulers count in decimal steps, so exactly
+    1.0 µm off must not read as 1.0000000000012 µm and cost a correction."""
+    return float(np.max(np.abs(err_mm))) <= tolerance_mm + 1e-9
+
+
 class RunControl:
     """Pause / resume / abort of a running campaign, from any thread.
 
@@ -162,7 +168,7 @@ class Sequencer:
         command = target.copy()
         for attempt in range(1, acq.max_corrections + 1):
             err = target - enc
-            if float(np.max(np.abs(err))) <= acq.position_tolerance_mm:
+            if _within(err, acq.position_tolerance_mm):
                 return enc
             command = command + err
             self.store.event(
@@ -177,7 +183,7 @@ class Sequencer:
             self._goto(command)
             enc = self._read_encoders()
         err = target - enc
-        if float(np.max(np.abs(err))) > acq.position_tolerance_mm:
+        if not _within(err, acq.position_tolerance_mm):
             self.store.event(
                 "tolerance_not_met",
                 trajectory=p.trajectory,
