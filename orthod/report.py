@@ -44,6 +44,7 @@ import yaml
 
 from orthod.errors import OrthodError, UserInputError
 from orthod.estimate.analysis import TrajectorySamples
+from orthod.estimate.straightness import plane_straightness, reference_axes
 from orthod.store import atomic_write_text, read_events, read_samples, to_trajectories
 
 REPORT_NAME = "report.html"
@@ -98,19 +99,6 @@ class RunStatus:
     faults: list[dict] = field(default_factory=list)
 
 
-def _reference_axes(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(e1, e2) ⟂ the line: e1 from the U/V/W axis least aligned with it, e2 = d × e1.
-
-    The convention of ``orthod.estimate.straightness``; used only when
-    results.json does not give the planes' directions.
-    """
-    d = direction / np.linalg.norm(direction)
-    axis = np.eye(3)[int(np.argmin(np.abs(d)))]
-    e1 = axis - (axis @ d) * d
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(d, e1)
-
-
 def line_residuals(
     traj: TrajectorySamples, line: dict, scale_factors: np.ndarray | None = None
 ) -> LineResiduals:
@@ -129,7 +117,7 @@ def line_residuals(
         e1 = np.asarray(planes["e1"]["deviation_direction"], dtype=float)
         e2 = np.asarray(planes["e2"]["deviation_direction"], dtype=float)
     except (KeyError, TypeError):
-        e1, e2 = _reference_axes(d)
+        e1, e2 = reference_axes(d)
     y1, y2 = perp @ e1, perp @ e2
     sigma = np.hypot(y1, y2)
     eta = np.degrees(np.arctan2(y2, y1)) % 360.0
@@ -739,19 +727,11 @@ def _straightness_record(line: dict, r: LineResiduals | None) -> dict:
         return {}
     planes = {}
     for label, y in (("e1", r.y1_mm), ("e2", r.y2_mm)):
-        yu = y[r.used]
-        rec: dict[str, float | None] = {"lsq": float(yu.max() - yu.min()), "min_zone": None}
-        try:
-            from orthod.estimate.straightness import min_zone_width
-
-            rec["min_zone"] = min(min_zone_width(r.along_mm[r.used], yu), rec["lsq"])
-        except ImportError:
-            pass
-        planes[label] = rec
-    mz = [p["min_zone"] for p in planes.values()]
+        ps = plane_straightness(r.along_mm[r.used], y[r.used])
+        planes[label] = {"lsq": ps.lsq_mm, "min_zone": ps.min_zone_mm}
     return {
         "lsq": max(p["lsq"] for p in planes.values()),
-        "min_zone": None if None in mz else max(mz),
+        "min_zone": max(p["min_zone"] for p in planes.values()),
         "planes": planes,
     }
 
