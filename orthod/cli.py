@@ -30,6 +30,23 @@ def err(msg: str) -> None:
     typer.echo(msg, err=True)
 
 
+def _version(value: bool) -> None:
+    if value:
+        from orthod import __version__
+
+        typer.echo(f"orthod {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="print the version")
+    ] = False,
+) -> None:
+    """Orthogonality and straightness of three-axis stage trajectories."""
+
+
 # -- output helpers ------------------------------------------------------------
 def format_summary(results: dict) -> str:
     """The table `orthod run` prints: angles, deviations, U, verdicts."""

@@ -148,3 +148,10 @@ def test_ambiguous_pair_names_are_refused(workdir, cli):
     text += "  - {name: g2, direction: z, step_mm: 0.3, points: 25}\n"
     (workdir / "c.yaml").write_text(text)
     _expect_exit2(cli, workdir, "check", "c.yaml", must=("g1xg2", "ambiguous"))
+
+
+def test_version(cli):
+    from orthod import __version__
+
+    code, out, _ = cli("--version")
+    assert code == 0 and out.strip() == f"orthod {__version__}"
