@@ -23,8 +23,6 @@ HGC_MODELS: dict[str, tuple[float, float, float]] = {
 FULL_SCALE_V = 5.0  # the HG-C's analog output span
 ALARM_V = 5.2  # what the HG-C drives when it has no valid reading
 
-ENCODINGS = ("offset-binary", "twos-complement")
-
 
 def check_model(model: str) -> str:
     """A known HG-C model name, or ValueError listing the known ones (config validators)."""

@@ -98,11 +98,6 @@ class Stage(ABC):
     def stop(self) -> None:
         """Stop motion at once (feed hold + reset). Safe to call from any thread."""
 
-    def move_time_s(self, start: Vec3, target: Vec3) -> float:
-        """Nominal duration of a straight move at the feed rate."""
-        dist = sum((b - a) ** 2 for a, b in zip(start, target, strict=True)) ** 0.5
-        return dist / (self.feed_mm_min / 60.0)
-
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release the transport."""
 

@@ -93,10 +93,6 @@ class HgcModbusAi(DisplacementSensors):
                 out[key] = self.channels[key].scale.mm(volts)
         return out
 
-    def read_all(self) -> dict[str, float | None]:
-        """One reading of every sensor, None for those out of range (commissioning)."""
-        return self.convert(self.read_raw())
-
     def read(self) -> dict[str, float]:
         """One reading per sensor in mm; SensorOutOfRange naming every sensor out of range.
 
