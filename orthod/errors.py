@@ -37,9 +37,3 @@ class RunFailed(OrthodError):
     """The run failed on hardware; data kept. Exit 1."""
 
     exit_code = 1
-
-
-class Interrupted(OrthodError):
-    """Stopped by the user (Ctrl-C); stage stopped, data kept. Exit 130."""
-
-    exit_code = 130

@@ -48,7 +48,6 @@ from orthod.estimate.uncertainty import TypeB, closed_form_u, noise_covariance
 from sim_backends.bench import axes_from_angles, rotation_matrices, rotation_matrix, tilted
 
 Vec3 = tuple[float, float, float]
-PAIR_NAMES = ("xy", "xz", "yz")
 
 
 class _Strict(BaseModel):

@@ -17,8 +17,6 @@ import yaml
 
 from orthod.store import read_events
 
-FINAL_STATES = frozenset({"completed", "failed", "aborted"})
-ACTIVE_STATES = frozenset({"queued", "running", "paused"})
 INTERRUPTED_REASON = "interrupted: the daemon stopped during the run; resume it"
 
 
