@@ -16,17 +16,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.base import AXES, Bench
+from drivers.base import Bench
 from drivers.errors import DeviceError
 from orthod.config import CampaignConfig
 from orthod.plan import Plan, PlannedPoint, approach_point
+from orthod.positioning import Positioner
 from orthod.store import RunStore, Sample
-
-
-def _within(err_mm: np.ndarray, tolerance_mm: float) -> bool:
-    """Every axis within tolerance; rulers count in decimal steps, so exactly
-    1.0 µm off must not read as 1.0000000000012 µm and cost a correction."""
-    return float(np.max(np.abs(err_mm))) <= tolerance_mm + 1e-9
 
 
 class RunControl:
@@ -127,31 +122,7 @@ class Sequencer:
             raise Aborted(self.control.abort_reason)
 
     def _read_encoders(self) -> np.ndarray | None:
-        if self.bench.encoders is None:
-            return None
-        r = self.bench.encoders.read()
-        return np.array([r[a] for a in AXES], dtype=float)
-
-    def _goto(self, command: np.ndarray) -> None:
-        """Move, taking up backlash: an axis that would reverse first goes
-        ``approach_mm`` past the command and then comes back the usual way."""
-        stage = self.bench.stage
-        delta = np.sign(command - self._command)
-        reverse = (delta != 0) & (delta == -self._direction)
-        approach = self.campaign.acquisition.approach_mm
-        if reverse.any() and approach > 0:
-            pre = command.copy()
-            pre[reverse] -= approach * self._direction[reverse]
-            for i, axis in enumerate(AXES):
-                lo, hi = stage.travel_mm[axis]
-                pre[i] = min(max(pre[i], lo), hi)
-            stage.move_to(tuple(float(v) for v in pre))
-            self._abort_check()
-            delta = np.sign(command - pre)
-        stage.move_to(tuple(float(v) for v in command))
-        self._abort_check()
-        self._direction = np.where(delta != 0, delta, self._direction)
-        self._command = command.copy()
+        return self._positioner.read_encoders()
 
     def _abort_check(self) -> None:
         if self.control.aborted:
@@ -160,17 +131,8 @@ class Sequencer:
     def _move(self, p: PlannedPoint) -> np.ndarray | None:
         """Move to the target, then correct on the encoders until within tolerance."""
         acq = self.campaign.acquisition
-        target = np.asarray(p.target, dtype=float)
-        self._goto(target)
-        enc = self._read_encoders()
-        if enc is None or p.index < 0:
-            return enc
-        command = target.copy()
-        for attempt in range(1, acq.max_corrections + 1):
-            err = target - enc
-            if _within(err, acq.position_tolerance_mm):
-                return enc
-            command = command + err
+
+        def logged(attempt: int, err: np.ndarray, command: np.ndarray) -> None:
             self.store.event(
                 "correction",
                 durable=False,
@@ -180,18 +142,18 @@ class Sequencer:
                 error_mm=err.tolist(),
                 command_mm=command.tolist(),
             )
-            self._goto(command)
-            enc = self._read_encoders()
-        err = target - enc
-        if not _within(err, acq.position_tolerance_mm):
+
+        self._positioner.on_correction = logged
+        landing = self._positioner.move_to(np.asarray(p.target), correct=p.index >= 0)
+        if p.index >= 0 and not landing.in_position:
             self.store.event(
                 "tolerance_not_met",
                 trajectory=p.trajectory,
                 index=p.index,
-                error_mm=err.tolist(),
+                error_mm=landing.error_mm.tolist(),
                 tolerance_mm=acq.position_tolerance_mm,
             )
-        return enc
+        return landing.encoders_mm
 
     def _read_sensors(self, n: int) -> tuple[np.ndarray, np.ndarray | None]:
         reads = np.empty((n, 3))
@@ -244,8 +206,15 @@ class Sequencer:
     def run(self) -> str:
         """Acquire every point not yet done. Returns completed | aborted | failed."""
         self._t0 = self.bench.clock.now()
-        self._command = np.asarray(self.bench.stage.position(), dtype=float)
-        self._direction = np.zeros(3)
+        acq = self.campaign.acquisition
+        self._positioner = Positioner(
+            self.bench.stage,
+            self.bench.encoders,
+            tolerance_mm=acq.position_tolerance_mm,
+            max_corrections=acq.max_corrections,
+            approach_mm=acq.approach_mm,
+            check=self._abort_check,
+        )
         total = self.plan.total_points
         done_count = len(self.done)
         wall0 = time.monotonic()

@@ -42,6 +42,7 @@ from orthod.daemon.runs import RunRecord, count_sample_rows, created_from_dir_na
 from orthod.daemon.worker import BenchWorker
 from orthod.errors import ConfigError, RunFailed, UserInputError
 from orthod.plan import check_campaign
+from orthod.positioning import Positioner
 from orthod.runner import execute, plan_or_raise
 from orthod.sequencer import Progress, RunControl
 from orthod.store import atomic_write_text, new_run_dir
@@ -51,6 +52,7 @@ log = logging.getLogger("orthod.daemon")
 #: closed-loop moves (``POST /v1/stage/move``): "in position" per SPEC §5
 MOVE_TOLERANCE_MM = 0.001
 MOVE_MAX_CORRECTIONS = 5
+MOVE_APPROACH_MM = 0.05  # backlash take-up, as a campaign's default approach_mm
 
 
 class DaemonError(Exception):
@@ -598,37 +600,22 @@ def move_closed_loop(bench: Bench, plan: MovePlan) -> dict[str, Any]:
     stage = bench.stage
     if stage is None:
         raise DeviceError("the bench has no stage", device=bench.name)
-    target = np.asarray(plan.command_mm, dtype=float)
-    command = target.copy()
-    stage.move_to(tuple(float(v) for v in command))
-    corrections = 0
-    enc = _encoders(bench)
-    while (
-        enc is not None
-        and float(np.max(np.abs(target - enc))) > MOVE_TOLERANCE_MM
-        and corrections < MOVE_MAX_CORRECTIONS
-    ):
-        command = command + (target - enc)
-        stage.check_target(tuple(float(v) for v in command))
-        stage.move_to(tuple(float(v) for v in command))
-        corrections += 1
-        enc = _encoders(bench)
-    error = None if enc is None else (target - enc)
+    landing = Positioner(
+        stage,
+        bench.encoders,
+        tolerance_mm=MOVE_TOLERANCE_MM,
+        max_corrections=MOVE_MAX_CORRECTIONS,
+        approach_mm=MOVE_APPROACH_MM,
+    ).move_to(np.asarray(plan.command_mm, dtype=float))
+    enc, error = landing.encoders_mm, landing.error_mm
     return {
         "frame": plan.frame,
         "to_mm": list(plan.to_mm),
         "compensation": plan.compensation,
         "command_mm": list(plan.command_mm),
-        "in_position": error is None or float(np.max(np.abs(error))) <= MOVE_TOLERANCE_MM,
-        "corrections": corrections,
+        "in_position": landing.in_position,
+        "corrections": landing.corrections,
         "error_mm": None if error is None else [float(v) for v in error],
         "encoders": None if enc is None else dict(zip(AXES, (float(v) for v in enc), strict=True)),
         "stage": dict(zip(AXES, (float(v) for v in stage.position()), strict=True)),
     }
-
-
-def _encoders(bench: Bench) -> np.ndarray | None:
-    if bench.encoders is None:
-        return None
-    r = bench.encoders.read()
-    return np.array([r[a] for a in AXES], dtype=float)
