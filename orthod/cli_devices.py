@@ -24,8 +24,9 @@ from typing import Annotated, Any
 
 import typer
 
-from drivers.base import AXES, Bench
-from drivers.errors import DeviceError, SensorOutOfRange, TravelLimitError
+from drivers.base import Bench
+from drivers.errors import DeviceError, TravelLimitError
+from orthod.benchbuild import read_bench
 
 devices_app = typer.Typer(
     name="devices",
@@ -62,31 +63,6 @@ def _open(bench_file: Path, wire_log: Path | None) -> Bench:
     except DeviceError as exc:
         _err(f"error: {exc}")
         raise typer.Exit(1) from None
-
-
-def read_bench(bench: Bench) -> tuple[dict[str, Any], list[str]]:
-    """One reading of everything the bench has; (document, out-of-range messages).
-
-    Hardware errors other than a sensor out of range propagate.
-    """
-    doc: dict[str, Any] = {}
-    problems: list[str] = []
-    if bench.sensors is not None:
-        try:
-            doc["sensors"] = bench.sensors.read()
-        except SensorOutOfRange as exc:
-            readings = exc.readings
-            if readings is None:
-                # A device that names only the first sensor out of range: the
-                # others are unknown, and an unknown reading is null, not a guess.
-                readings = dict.fromkeys(bench.sensors.names)
-            doc["sensors"] = dict(readings)
-            problems.append(str(exc))
-    if bench.encoders is not None:
-        doc["encoders"] = bench.encoders.read()
-    if bench.stage is not None:
-        doc["stage"] = dict(zip(AXES, bench.stage.position(), strict=True))
-    return doc, problems
 
 
 def _fmt(value: float | None) -> str:

@@ -29,7 +29,8 @@ import numpy as np
 import yaml
 
 from drivers.base import AXES, Bench
-from drivers.errors import DeviceError, SensorOutOfRange
+from drivers.errors import DeviceError
+from orthod import benchbuild
 from orthod.config import (
     BenchConfig,
     CampaignConfig,
@@ -574,23 +575,11 @@ def _build_report(run_dir: Path) -> str:
 
 
 def read_bench(bench: Bench) -> dict[str, Any]:
-    """One reading of everything, as ``orthod devices read --json`` prints it.
-
-    A sensor out of range reads None (null); so do the others when the device
-    names only the first one out of range (an unknown reading is not a guess).
-    """
-    doc: dict[str, Any] = {}
-    if bench.sensors is not None:
-        try:
-            doc["sensors"] = {k: float(v) for k, v in bench.sensors.read().items()}
-        except SensorOutOfRange as exc:
-            readings = getattr(exc, "readings", None) or dict.fromkeys(bench.sensors.names)
-            doc["sensors"] = {k: (None if v is None else float(v)) for k, v in readings.items()}
-            doc["errors"] = [str(exc)]
-    if bench.encoders is not None:
-        doc["encoders"] = {k: float(v) for k, v in bench.encoders.read().items()}
-    if bench.stage is not None:
-        doc["stage"] = dict(zip(AXES, (float(v) for v in bench.stage.position()), strict=True))
+    """``orthod devices read --json``'s document, with ``errors`` when a sensor is
+    out of range."""
+    doc, problems = benchbuild.read_bench(bench)
+    if problems:
+        doc["errors"] = problems
     return doc
 
 
