@@ -19,47 +19,17 @@ RMS ≤ 1.1 × its closed-form u.
 from __future__ import annotations
 
 import argparse
-import math
 import time
+
+from table4 import GROUPS, table4_study  # benchmarks/ is on the path of its scripts
 
 from orthod.config import AnalysisConfig
 from orthod.study import MonteCarloStudy, campaign_errors, summarize
 
-GROUPS = (90.0, 88.578, 87.137, 85.682, 84.213, 82.728)
-
-
-def symmetric_directions(angle_deg: float) -> list[list[float]]:
-    """Three unit vectors with every pairwise angle equal to angle_deg (stage coordinates)."""
-    c = math.cos(math.radians(angle_deg))
-    a = math.sqrt(1 - c)
-    b = (math.sqrt(1 + 2 * c) - a) / 3
-    return [[a * (i == j) + b for j in range(3)] for i in range(3)]
-
 
 def group_study(angle: float, seeds: int) -> MonteCarloStudy:
-    dirs = symmetric_directions(angle)
-    return MonteCarloStudy.model_validate(
-        {
-            "study": "monte-carlo",
-            "campaigns": seeds,
-            "sim": {
-                # straight guides and a fine step grid (0.01 µm): the default 1 µm grid
-                # bends a virtual trajectory into a staircase whose closed-loop landings
-                # tilt it by up to 0.015° at 82.7° — the stage's error, not the estimator's
-                "stage": {"straightness_um": 0.0, "steps_per_mm": 100000},
-                "sensors": {"model": "HG-C1030", "noise_sd_mm": 0.01},
-            },
-            "acquisition": {"samples_per_point": 1},
-            "vary": {
-                "sensor_tilt_deg": {"distribution": "uniform", "value": 10},
-                "block_rotation_deg": {"distribution": "uniform", "value": 1},
-            },
-            "trajectories": [
-                {"name": n, "direction": d, "step_mm": 0.3, "points": 25}
-                for n, d in zip("xyz", dirs, strict=True)
-            ],
-        }
-    )
+    # the paper's setting: one read per point
+    return table4_study(angle, seeds, acquisition={"samples_per_point": 1})
 
 
 def main() -> None:

@@ -24,7 +24,7 @@ import argparse
 import time
 
 import numpy as np
-from accuracy import GROUPS, symmetric_directions  # benchmarks/ is on the path of its scripts
+from table4 import GROUPS, table4_study  # benchmarks/ is on the path of its scripts
 
 from orthod.study import MonteCarloStudy, campaign_errors, summarize
 
@@ -32,35 +32,15 @@ RATE_MM_MIN = 0.001
 
 
 def group_study(angle: float, seeds: int, passes: int, signs: np.ndarray) -> MonteCarloStudy:
-    dirs = symmetric_directions(angle)
-    return MonteCarloStudy.model_validate(
-        {
-            "study": "monte-carlo",
-            "campaigns": seeds,
-            "sim": {
-                # straight guides and a fine step grid (0.01 µm): the default 1 µm grid
-                # bends a virtual trajectory into a staircase whose closed-loop landings
-                # tilt it by up to 0.015° at 82.7° — the stage's error, not the estimator's
-                "stage": {"straightness_um": 0.0, "steps_per_mm": 100000},
-                "sensors": {
-                    "model": "HG-C1030",
-                    "noise_sd_mm": 0.01,
-                    "sample_period_s": 0.1,
-                    "drift_mm_per_min": dict(
-                        zip("abc", (RATE_MM_MIN * signs).tolist(), strict=True)
-                    ),
-                },
-            },
-            "acquisition": {"settle_s": 0.2, "samples_per_point": 8, "passes": passes},
-            "vary": {
-                "sensor_tilt_deg": {"distribution": "uniform", "value": 10},
-                "block_rotation_deg": {"distribution": "uniform", "value": 1},
-            },
-            "trajectories": [
-                {"name": n, "direction": d, "step_mm": 0.3, "points": 25}
-                for n, d in zip("xyz", dirs, strict=True)
-            ],
-        }
+    # a 10 Hz module, 8 reads a point and each sensor drifting at RATE_MM_MIN with its sign
+    return table4_study(
+        angle,
+        seeds,
+        sensors={
+            "sample_period_s": 0.1,
+            "drift_mm_per_min": dict(zip("abc", (RATE_MM_MIN * signs).tolist(), strict=True)),
+        },
+        acquisition={"settle_s": 0.2, "samples_per_point": 8, "passes": passes},
     )
 
 
