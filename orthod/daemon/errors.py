@@ -12,9 +12,17 @@ from orthod.errors import OrthodError
 
 
 class DaemonError(OrthodError):
-    """A refusal with its HTTP status; ``extra`` goes into the JSON body."""
+    """A refusal with its HTTP status; ``extra`` goes into the JSON body.
+
+    A subclass names its status in its bases (``class X(DaemonError, status=404)``),
+    so each refusal is one line and its docstring says when the daemon gives it.
+    """
 
     status_code = 400
+
+    def __init_subclass__(cls, *, status: int = 400, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.status_code = status
 
     def __init__(self, detail: str, **extra: Any) -> None:
         super().__init__(detail)
@@ -22,35 +30,33 @@ class DaemonError(OrthodError):
         self.extra = extra
 
 
-class BadRequest(DaemonError):
-    status_code = 400
+class BadRequest(DaemonError, status=400):
+    """The body cannot be read: not UTF-8, not JSON/YAML."""
 
 
-class NotFound(DaemonError):
-    status_code = 404
+class NotFound(DaemonError, status=404):
+    """No such run, run file or campaign file."""
 
 
-class Conflict(DaemonError):
-    status_code = 409
+class Conflict(DaemonError, status=409):
+    """The daemon or the run is in a state that forbids the request (busy, aborting, finished)."""
 
 
-class UnsupportedMediaType(DaemonError):
-    status_code = 415
+class UnsupportedMediaType(DaemonError, status=415):
+    """A body whose Content-Type the daemon does not read."""
 
 
-class Invalid(DaemonError):
-    status_code = 422
+class Invalid(DaemonError, status=422):
+    """A readable body that is not a valid submission, move or compensation."""
 
 
-class HardwareFailed(DaemonError):
-    status_code = 502
+class HardwareFailed(DaemonError, status=502):
+    """The bench worker failed or did not answer."""
 
 
-class Unavailable(DaemonError):
-    status_code = 503
+class Unavailable(DaemonError, status=503):
+    """The daemon is shutting down."""
 
 
-class InsufficientStorage(DaemonError):
+class InsufficientStorage(DaemonError, status=507):
     """The runs directory cannot be written (disk full, read-only, permission)."""
-
-    status_code = 507
