@@ -18,7 +18,7 @@ interval that k ± U maps to, and only where that interval excludes 0°.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -30,32 +30,127 @@ BUDGET_METHOD = (
 )
 
 
-def _row(
-    name: str,
-    kind: str,
-    var_rad2: float,
-    *,
-    inp: str,
-    u_input: float | dict[str, float] | None,
-    unit: str,
-    distribution: str,
-    notes: str,
-) -> dict[str, Any]:
+class _Kind(NamedTuple):
+    """What a component is, whatever the run: its type, input quantity, unit, distribution."""
+
+    type: str  # A: from this run's data; B: from the analysis file
+    input: str
+    unit: str
+    distribution: str
+
+
+# Every component a budget can hold, in the order its rows are listed.
+_KINDS: dict[str, _Kind] = {
+    unc.NOISE: _Kind(
+        "A", "sensor readings across the two lines (noise per point, u v w)", "mm", "normal"
+    ),
+    unc.CALIBRATION: _Kind(
+        "A", "scale factors k (u v w) from the encoder-referenced calibration", "1", "normal"
+    ),
+    unc.ARTIFACT: _Kind("B", "squareness of each pair of gauge-block faces", "deg", "normal"),
+    unc.ENCODERS: _Kind("B", "encoder resolution (one count)", "mm", "rectangular"),
+    unc.LINEARITY: _Kind("B", "sensor linearity", "mm", "normal"),
+    unc.SENSOR_SCALE: _Kind("B", "relative scale of each sensor", "1", "normal"),
+    unc.DRIFT: _Kind(
+        "A",
+        "drift rates of the sensors' readings (a b c), estimated from the passes and removed",
+        "mm/min",
+        "normal",
+    ),
+}
+
+UInput = float | dict[str, float] | None
+
+
+def _row(name: str, var_rad2: float, u_input: UInput, notes: str) -> dict[str, Any]:
+    """One budget row: component ``name`` contributing variance ``var_rad2`` (rad²)."""
+    kind = _KINDS[name]
     u_deg = math.degrees(math.sqrt(max(var_rad2, 0.0)))
     sens = None
     if isinstance(u_input, int | float) and u_input > 0:
         sens = u_deg / float(u_input)
     return {
         "name": name,
-        "type": kind,
-        "input": inp,
+        "type": kind.type,
+        "input": kind.input,
         "u_input": u_input,
-        "unit": unit,
-        "distribution": distribution,
+        "unit": kind.unit,
+        "distribution": kind.distribution,
         "sensitivity_deg_per_unit": sens,
         "u_deg": u_deg,
         "notes": notes,
     }
+
+
+def _included(
+    cf: unc.ClosedForm,
+    noise_sd_mm: np.ndarray,
+    *,
+    calibrated: bool,
+    type_b: unc.TypeB,
+    linearity_mm: float,
+    encoder_resolution_given_mm: float,
+    drift_rate_u_mm_per_min: np.ndarray | None,
+) -> list[tuple[str, UInput, str]]:
+    """The components this run's budget lists: (name, the input's u, notes), the same for every pair.
+
+    Noise, artifact and encoders are always listed (the last two with a note
+    when not given); calibration, linearity, sensor scale and drift only when
+    they apply.
+    """
+    out: list[tuple[str, UInput, str]] = [
+        (
+            unc.NOISE,
+            dict(zip(SENSOR_AXES, (float(x) for x in noise_sd_mm), strict=True)),
+            "each line's direction from its points' scatter; noise estimated from "
+            "the residuals of all lines",
+        )
+    ]
+    if calibrated:
+        k_u = dict(zip(SENSOR_AXES, cf.scale_factor_u().tolist(), strict=True))
+        notes = (
+            "the noise of the readings along each travel and on the other "
+            "lines, through the scale factors it moves"
+        )
+        out.append((unc.CALIBRATION, k_u, notes))
+    out.append(
+        (
+            unc.ARTIFACT,
+            math.degrees(type_b.face_squareness_rad),
+            "from analysis.artifact.face_squareness_deg (the block's certificate)"
+            if type_b.face_squareness_rad
+            else "not given (analysis.artifact.face_squareness_deg: 0): not included",
+        )
+    )
+    if type_b.encoder_resolution_mm:
+        enc_note = (
+            "quantisation of the travel, through the calibration (analysis.encoders.resolution_mm)"
+        )
+    elif encoder_resolution_given_mm and not calibrated:
+        enc_note = "enters only through the scale calibration, which did not run"
+    else:
+        enc_note = "not given (analysis.encoders.resolution_mm: 0): not included"
+    out.append((unc.ENCODERS, type_b.encoder_resolution_mm / math.sqrt(12.0), enc_note))
+    if linearity_mm:
+        notes = "analysis.sensors.linearity_mm, independent between points"
+        out.append((unc.LINEARITY, linearity_mm, notes))
+    if type_b.scale_rel:
+        notes = (
+            "cancels: the scale calibration measures each sensor's scale"
+            if calibrated
+            else "analysis.sensors.scale_rel"
+        )
+        out.append((unc.SENSOR_SCALE, type_b.scale_rel, notes))
+    if unc.DRIFT in cf.variances:
+        drift_u = (
+            None
+            if drift_rate_u_mm_per_min is None
+            else dict(zip(SENSOR_AXES, (float(x) for x in drift_rate_u_mm_per_min), strict=True))
+        )
+        out.append(
+            (unc.DRIFT, drift_u, "what the drift estimate's own uncertainty leaves in the slopes")
+        )
+    return out
 
 
 def budget_record(
@@ -76,118 +171,26 @@ def budget_record(
     ``noise_sd_mm`` (3,) the sensors' noise per point (u, v, w); the Type-B
     values as the analysis gives them (standard uncertainties).
     """
-    noise = dict(zip(SENSOR_AXES, (float(x) for x in noise_sd_mm), strict=True))
+    included = _included(
+        cf,
+        noise_sd_mm,
+        calibrated=calibrated,
+        type_b=type_b,
+        linearity_mm=linearity_mm,
+        encoder_resolution_given_mm=encoder_resolution_given_mm,
+        drift_rate_u_mm_per_min=drift_rate_u_mm_per_min,
+    )
     pairs: dict[str, dict[str, Any]] = {}
     for p, pair in enumerate(pair_names):
-        var = {name: float(v[..., p]) for name, v in cf.variances.items()}
         rows = [
             _row(
-                unc.NOISE,
-                "A",
-                var[unc.NOISE],
-                inp="sensor readings across the two lines (noise per point, u v w)",
-                u_input=noise,
-                unit="mm",
-                distribution="normal",
-                notes="each line's direction from its points' scatter; noise estimated from "
-                "the residuals of all lines",
+                name,
+                float(cf.variances[name][..., p]) if name in cf.variances else 0.0,
+                u_in,
+                notes,
             )
+            for name, u_in, notes in included
         ]
-        if calibrated:
-            rows.append(
-                _row(
-                    unc.CALIBRATION,
-                    "A",
-                    var[unc.CALIBRATION],
-                    inp="scale factors k (u v w) from the encoder-referenced calibration",
-                    u_input=dict(zip(SENSOR_AXES, cf.scale_factor_u().tolist(), strict=True)),
-                    unit="1",
-                    distribution="normal",
-                    notes="the noise of the readings along each travel and on the other "
-                    "lines, through the scale factors it moves",
-                )
-            )
-        rows.append(
-            _row(
-                unc.ARTIFACT,
-                "B",
-                var.get(unc.ARTIFACT, 0.0),
-                inp="squareness of each pair of gauge-block faces",
-                u_input=math.degrees(type_b.face_squareness_rad),
-                unit="deg",
-                distribution="normal",
-                notes="from analysis.artifact.face_squareness_deg (the block's certificate)"
-                if type_b.face_squareness_rad
-                else "not given (analysis.artifact.face_squareness_deg: 0): not included",
-            )
-        )
-        enc_note = (
-            "quantisation of the travel, through the calibration (analysis.encoders.resolution_mm)"
-            if type_b.encoder_resolution_mm
-            else (
-                "enters only through the scale calibration, which did not run"
-                if encoder_resolution_given_mm and not calibrated
-                else "not given (analysis.encoders.resolution_mm: 0): not included"
-            )
-        )
-        rows.append(
-            _row(
-                unc.ENCODERS,
-                "B",
-                var.get(unc.ENCODERS, 0.0),
-                inp="encoder resolution (one count)",
-                u_input=type_b.encoder_resolution_mm / math.sqrt(12.0),
-                unit="mm",
-                distribution="rectangular",
-                notes=enc_note,
-            )
-        )
-        if linearity_mm:
-            rows.append(
-                _row(
-                    unc.LINEARITY,
-                    "B",
-                    var.get(unc.LINEARITY, 0.0),
-                    inp="sensor linearity",
-                    u_input=linearity_mm,
-                    unit="mm",
-                    distribution="normal",
-                    notes="analysis.sensors.linearity_mm, independent between points",
-                )
-            )
-        if type_b.scale_rel:
-            rows.append(
-                _row(
-                    unc.SENSOR_SCALE,
-                    "B",
-                    var.get(unc.SENSOR_SCALE, 0.0),
-                    inp="relative scale of each sensor",
-                    u_input=type_b.scale_rel,
-                    unit="1",
-                    distribution="normal",
-                    notes="cancels: the scale calibration measures each sensor's scale"
-                    if calibrated
-                    else "analysis.sensors.scale_rel",
-                )
-            )
-        if unc.DRIFT in var:
-            rows.append(
-                _row(
-                    unc.DRIFT,
-                    "A",
-                    var[unc.DRIFT],
-                    inp="drift rates of the sensors' readings (a b c), estimated from the "
-                    "passes and removed",
-                    u_input=None
-                    if drift_rate_u_mm_per_min is None
-                    else dict(
-                        zip(SENSOR_AXES, (float(x) for x in drift_rate_u_mm_per_min), strict=True)
-                    ),
-                    unit="mm/min",
-                    distribution="normal",
-                    notes="what the drift estimate's own uncertainty leaves in the slopes",
-                )
-            )
         u_deg = math.sqrt(sum(r["u_deg"] ** 2 for r in rows))
         for r in rows:
             r["share"] = (r["u_deg"] / u_deg) ** 2 if u_deg > 0 else 0.0
