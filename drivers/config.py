@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import itertools
 import types
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, Union, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -35,6 +36,17 @@ class _Strict(BaseModel):
 
 
 Range = tuple[float, float]
+
+
+def _require_all(given: Mapping[str, object], needed: str, what: str) -> None:
+    """Refuse a mapping that lacks any of the one-letter keys in ``needed``.
+
+    ``what`` is the message's head (``"travel_mm needs x, y and z"``); the
+    missing keys are appended, so every section words the refusal alike.
+    """
+    missing = set(needed) - set(given)
+    if missing:
+        raise ValueError(f"{what} (missing {sorted(missing)})")
 
 
 class _Device(_Strict):
@@ -102,9 +114,7 @@ class HgcModbusAiConfig(_Device):
     @field_validator("channels")
     @classmethod
     def _three(cls, v: dict[str, HgcChannel]) -> dict[str, HgcChannel]:
-        missing = {"a", "b", "c"} - set(v)
-        if missing:
-            raise ValueError(f"sensors a, b and c are all needed (missing {sorted(missing)})")
+        _require_all(v, "abc", "sensors a, b and c are all needed")
         chans = [c.channel for c in v.values()]
         if len(set(chans)) != len(chans):
             raise ValueError("two sensors on the same channel")
@@ -142,9 +152,7 @@ class ModbusCounterConfig(_Device):
     @field_validator("channels")
     @classmethod
     def _three(cls, v: dict[str, CounterChannel]) -> dict[str, CounterChannel]:
-        missing = {"x", "y", "z"} - set(v)
-        if missing:
-            raise ValueError(f"encoders x, y and z are all needed (missing {sorted(missing)})")
+        _require_all(v, "xyz", "encoders x, y and z are all needed")
         # Each count occupies two registers; overlapping pairs would read one
         # ruler's high word as another's low word.
         pairs = sorted((c.first_register, axis) for axis, c in v.items())
@@ -179,9 +187,7 @@ MAX_TRAVEL_MM = 10_000.0
 
 
 def check_travel(v: dict[str, Range]) -> dict[str, Range]:
-    missing = {"x", "y", "z"} - set(v)
-    if missing:
-        raise ValueError(f"travel_mm needs x, y and z (missing {sorted(missing)})")
+    _require_all(v, "xyz", "travel_mm needs x, y and z")
     for axis, (lo, hi) in v.items():
         if not lo < hi:
             raise ValueError(f"travel_mm.{axis}: lower limit must be below upper")
