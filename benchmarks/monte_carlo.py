@@ -53,7 +53,7 @@ def main() -> None:
     travels = [t.travel() for t in trajs]
     fits = fit_trajectories(trajs, cfg, raw)
     models = [_fit_stats(f, p, tr).model for f, p, tr in zip(fits, raw, travels, strict=True)]
-    outliers = {"method": "robust", "k": 3.0, "max_fraction": 0.2, "threshold_mm": 0.02}
+    outliers = cfg.outliers.rule()  # the defaults: robust, k 3, at most 20 %
 
     t0 = time.perf_counter()
     mc = monte_carlo(

@@ -42,7 +42,7 @@ from orthod.errors import UserInputError
 from orthod.estimate.angles import pairs
 from orthod.estimate.batch import analyze_batch
 from orthod.estimate.drift import fit_drift, predicted_drift_bias
-from orthod.estimate.uncertainty import TypeB, angle_jacobian, closed_form_u, noise_covariance
+from orthod.estimate.uncertainty import TypeB, angle_jacobian, closed_form, noise_covariance
 from orthod.plan import Plan, check_campaign
 from orthod.study_campaigns import CampaignDraws, SimulatedCampaigns, simulate_campaigns
 from sim_backends.config import SimConfig
@@ -273,7 +273,6 @@ def _analyse(
     type_b: TypeB,
 ) -> dict[str, np.ndarray]:
     """The vectorised estimator on one chunk of simulated campaigns (see campaign_errors)."""
-    o = cfg.outliers
     travel = sim.travel()
     times = [t / 60.0 for t in sim.time_s]
     fits = analyze_batch(
@@ -281,10 +280,7 @@ def _analyse(
         travel,
         sim.encoders if calibrate else None,
         calibrate=calibrate,
-        method=o.method,
-        k=o.k,
-        max_fraction=o.max_fraction,
-        threshold_mm=o.threshold_mm,
+        **cfg.outliers.rule(),
         resolution_mm=sim.resolution_mm,
         times_min=times,
         passes=sim.passes,
@@ -295,13 +291,13 @@ def _analyse(
     sigma = noise_covariance(fits.scatter_raw, fits.noise_points, raw_dirs, sim.resolution_mm)
     if cfg.sensors.linearity_mm:
         sigma = sigma + cfg.sensors.linearity_mm**2 * np.eye(3)
-    u0 = closed_form_u(fits.slopes_raw, fits.sxx, stage_dirs, sigma, calibrate, type_b)
+    u0 = closed_form(fits.slopes_raw, fits.sxx, stage_dirs, sigma, calibrate, type_b).u
     d_est = np.full((b, 3), np.nan)
     d_u = np.full((b, 3), np.nan)
     u, u_drift = u0, np.zeros_like(u0)
     drift = fits.drift
     if drift is not None and drift.estimated:
-        u = closed_form_u(
+        u = closed_form(
             fits.slopes_raw,
             fits.sxx,
             stage_dirs,
@@ -309,7 +305,7 @@ def _analyse(
             calibrate,
             type_b,
             drift=(drift.beta, drift.info),
-        )
+        ).u
         u_drift = np.sqrt(np.maximum(u**2 - u0**2, 0.0))
         d_est = drift.rate
         d_u = drift.rate_u(np.maximum(drift.noise_var, sim.resolution_mm**2 / 12.0))

@@ -109,18 +109,9 @@ def fit_trajectories(
     points: list[np.ndarray],
     resolution_mm: float = 0.0,
 ) -> list[LineFit]:
-    out = cfg.outliers
+    rule = cfg.outliers.rule()
     return [
-        fit_with_rejection(
-            p,
-            t.travel(),
-            method=out.method,
-            k=out.k,
-            max_fraction=out.max_fraction,
-            threshold_mm=out.threshold_mm,
-            resolution_mm=resolution_mm,
-            name=t.name,
-        )
+        fit_with_rejection(p, t.travel(), **rule, resolution_mm=resolution_mm, name=t.name)
         for t, p in zip(trajs, points, strict=True)
     ]
 
@@ -480,7 +471,6 @@ def analyze(
     unc_method: dict[str, Any] = {"method": cfg.uncertainty.method, "k": cfg.uncertainty.k}
     mc = None
     if cfg.uncertainty.method == "monte-carlo":
-        out = cfg.outliers
         mc_times = None
         if drift is not None and drift.estimated:
             mc_times = [np.asarray(t.time_s, float) / 60.0 for t in trajs]
@@ -490,12 +480,7 @@ def analyze(
             [np.asarray(t.enc, float) for t in trajs] if cal is not None else None,
             sigma,
             calibrate=cal is not None,
-            outliers={
-                "method": out.method,
-                "k": out.k,
-                "max_fraction": out.max_fraction,
-                "threshold_mm": out.threshold_mm,
-            },
+            outliers=cfg.outliers.rule(),
             resolution_mm=resolution_mm,
             type_b=type_b,
             trials=cfg.uncertainty.trials,

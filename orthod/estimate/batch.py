@@ -25,6 +25,7 @@ from orthod.estimate.angles import pair_indices as pair_indices
 from orthod.estimate.calibration import scale_factors_from_gain
 from orthod.estimate.drift import DriftFit, fit_drift
 from orthod.estimate.lines import MIN_POINTS
+from orthod.estimate.settings import RejectionMethod, RejectionRule
 
 
 @dataclass(frozen=True)
@@ -101,7 +102,7 @@ def reject(
     p: np.ndarray,
     t: np.ndarray,
     *,
-    method: str = "robust",
+    method: RejectionMethod = "robust",
     k: float = 3.0,
     max_fraction: float = 0.2,
     threshold_mm: float = 0.02,
@@ -177,7 +178,7 @@ def analyze_batch(
     positions: list[np.ndarray] | None = None,
     *,
     calibrate: bool = False,
-    method: str = "robust",
+    method: RejectionMethod = "robust",
     k: float = 3.0,
     max_fraction: float = 0.2,
     threshold_mm: float = 0.02,
@@ -195,6 +196,12 @@ def analyze_batch(
     fitted on every point, removed, the rejection run, fitted again on the
     points kept.
     """
+    rule: RejectionRule = {
+        "method": method,
+        "k": k,
+        "max_fraction": max_fraction,
+        "threshold_mm": threshold_mm,
+    }
     drift_fit: DriftFit | None = None
     if passes is not None and (drift or any(np.any(np.asarray(q) == 1) for q in passes)):
         if times_min is None:
@@ -202,33 +209,14 @@ def analyze_batch(
         first = fit_drift(points, travel, times_min, passes, None, estimate_rate=drift)
         corrected = [first.correct(j, p, times_min[j], passes[j]) for j, p in enumerate(points)]
         kept = [
-            reject(
-                p,
-                t,
-                method=method,
-                k=k,
-                max_fraction=max_fraction,
-                threshold_mm=threshold_mm,
-                resolution_mm=resolution_mm,
-            )[0]
+            reject(p, t, **rule, resolution_mm=resolution_mm)[0]
             for p, t in zip(corrected, travel, strict=True)
         ]
         drift_fit = fit_drift(points, travel, times_min, passes, kept, estimate_rate=drift)
         points = [drift_fit.correct(j, p, times_min[j], passes[j]) for j, p in enumerate(points)]
-        fits = _analyze(points, travel, positions, calibrate, kept)
+        fits = _analyze(points, travel, positions, calibrate, kept, rule, resolution_mm)
         return dataclasses.replace(fits, drift=drift_fit)
-    return _analyze(
-        points,
-        travel,
-        positions,
-        calibrate,
-        None,
-        method=method,
-        k=k,
-        max_fraction=max_fraction,
-        threshold_mm=threshold_mm,
-        resolution_mm=resolution_mm,
-    )
+    return _analyze(points, travel, positions, calibrate, None, rule, resolution_mm)
 
 
 def _analyze(
@@ -237,13 +225,14 @@ def _analyze(
     positions: list[np.ndarray] | None,
     calibrate: bool,
     kept: list[np.ndarray] | None,
-    **rejection: float | str,
+    rule: RejectionRule,
+    resolution_mm: float,
 ) -> BatchFits:
     """Lines (with the rejection, or on the ``kept`` points), calibration, angles."""
     used, raw_dirs, slopes, sxx, scatter, n_used = [], [], [], [], [], []
     for j, (p, t) in enumerate(zip(points, travel, strict=True)):
         if kept is None:
-            w, c, d, cov = reject(p, t, **rejection)  # type: ignore[arg-type]
+            w, c, d, cov = reject(p, t, **rule, resolution_mm=resolution_mm)
         else:
             w = kept[j]
             c, d, cov = tls(p, w, np.asarray(t, dtype=float))

@@ -8,7 +8,7 @@ loads no device code. :mod:`orthod.config` re-exports these names.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, TypedDict
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -18,11 +18,37 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
+RejectionMethod = Literal["robust", "fixed", "none"]
+
+
+class RejectionRule(TypedDict):
+    """The gross-error rule as the rejecting functions take it, by keyword.
+
+    ``lines.fit_with_rejection``, ``batch.reject``, ``batch.analyze_batch``
+    and ``uncertainty.monte_carlo`` all take these four; the one place that
+    spells them out from the settings is :meth:`OutlierConfig.rule`.
+    """
+
+    method: RejectionMethod
+    k: float
+    max_fraction: float
+    threshold_mm: float
+
+
 class OutlierConfig(_Strict):
-    method: Literal["robust", "fixed", "none"] = "robust"
+    method: RejectionMethod = "robust"
     k: float = Field(3.0, gt=0, le=100.0, description="robust: threshold = k × robust RMS distance")
     max_fraction: float = Field(0.2, ge=0, lt=1, description="most of a line's points removed")
     threshold_mm: float = Field(0.02, gt=0, le=100.0, description="fixed: the paper's 0.02 mm")
+
+    def rule(self) -> RejectionRule:
+        """These settings as the rejecting functions' keyword arguments."""
+        return {
+            "method": self.method,
+            "k": self.k,
+            "max_fraction": self.max_fraction,
+            "threshold_mm": self.threshold_mm,
+        }
 
 
 class UncertaintyConfig(_Strict):

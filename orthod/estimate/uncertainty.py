@@ -22,7 +22,7 @@ solved for by least squares and floored at the readings' resolution²/12.
 
 An estimated sensor drift (two passes, :mod:`orthod.estimate.drift`) adds
 σ_k²·β_jβ_l/T to the covariance of slopes j, l of sensor k: the part of the
-drift estimate's own uncertainty left in the lines (``closed_form_u(drift=)``).
+drift estimate's own uncertainty left in the lines (``closed_form(drift=)``).
 
 Type-B inputs (only when given, defaults zero): the relative scale
 uncertainty of each sensor (it cancels when the scale calibration runs),
@@ -45,11 +45,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from orthod.estimate.batch import analyze_batch, angles_between, pair_indices
+from orthod.estimate.settings import RejectionRule
 
 FD_STEP = 1e-6
 
@@ -283,25 +283,6 @@ def closed_form(
     return ClosedForm(variances=variances, jac_slopes=jg, k_jac=k_jac, cov_slopes=cov_g)
 
 
-def closed_form_u(
-    slopes: np.ndarray,
-    sxx: np.ndarray,
-    stage_dirs: np.ndarray,
-    sigma: np.ndarray,
-    calibrate: bool,
-    type_b: TypeB = TypeB(),
-    drift: tuple[np.ndarray, np.ndarray] | None = None,
-) -> np.ndarray:
-    """Standard uncertainty (…, P) rad of each included angle (see module).
-
-    slopes (…, J, 3) raw mm/mm, sxx (…, J) mm², stage_dirs (J, 3) unit in
-    O-XYZ, sigma (…, 3, 3) mm². ``drift`` (β (…, J) min/mm, T (…,) min²)
-    of an estimated drift (:mod:`orthod.estimate.drift`) adds what its
-    uncertainty leaves in the slopes.
-    """
-    return closed_form(slopes, sxx, stage_dirs, sigma, calibrate, type_b, drift=drift).u
-
-
 def shortest_interval(samples: np.ndarray, p: float = 0.95) -> tuple[float, float]:
     """The shortest interval holding a fraction p of the samples (JCGM 101, 7.7)."""
     s = np.sort(np.asarray(samples, dtype=float))
@@ -326,7 +307,7 @@ def monte_carlo(
     sigma: np.ndarray,
     *,
     calibrate: bool,
-    outliers: dict[str, Any],
+    outliers: RejectionRule,
     resolution_mm: float = 0.0,
     type_b: TypeB = TypeB(),
     trials: int = 20000,
