@@ -14,7 +14,7 @@ pointless; a campaign with any problem moves nothing.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -143,12 +143,24 @@ def _targets_of(t: PlannedTrajectory) -> list[PlannedPoint]:
     return ([t.approach] if t.approach is not None else []) + list(t.points)
 
 
-def _collapse(found: dict[tuple[str, str], list[str]], counts: dict[str, int]) -> list[str]:
-    """One problem per (trajectory, kind): the first point's, and how many more share it.
+def _point_problems(
+    plan: Plan, problems_at: Callable[[PlannedPoint], Iterator[tuple[str, str]]]
+) -> list[str]:
+    """Every target's problems, one line per (trajectory, kind).
 
+    ``problems_at(point)`` yields (kind, text) for what is wrong at one target.
     A start point off by 10 mm puts every point of a line out of travel; one
-    line saying so is readable, a hundred are not.
+    line saying so (the first point's text, and how many more share it) is
+    readable, a hundred are not.
     """
+    found: dict[tuple[str, str], list[str]] = {}
+    counts: dict[str, int] = {}
+    for t in plan.trajectories:
+        targets = _targets_of(t)
+        counts[t.name] = len(targets)
+        for p in targets:
+            for kind, text in problems_at(p):
+                found.setdefault((t.name, kind), []).append(text)
     out = []
     for (traj, _kind), texts in found.items():
         more = len(texts) - 1
@@ -158,17 +170,16 @@ def _collapse(found: dict[tuple[str, str], list[str]], counts: dict[str, int]) -
 
 
 def check_travel(plan: Plan, travel: dict[str, tuple[float, float]]) -> list[str]:
-    found: dict[tuple[str, str], list[str]] = {}
-    counts: dict[str, int] = {}
-    for t in plan.trajectories:
-        targets = _targets_of(t)
-        counts[t.name] = len(targets)
-        for p in targets:
-            for axis, value, (lo, hi) in outside_travel(p.target, travel):
-                found.setdefault((t.name, f"travel {axis}"), []).append(
-                    f"{p.label}: {axis}={value:.4f} mm outside travel_mm.{axis} [{lo:g}, {hi:g}]"
-                )
-    return _collapse(found, counts)
+    """The targets outside the stage's travel (mm, stage frame), one line per trajectory and axis."""
+
+    def problems_at(p: PlannedPoint) -> Iterator[tuple[str, str]]:
+        for axis, value, (lo, hi) in outside_travel(p.target, travel):
+            yield (
+                f"travel {axis}",
+                f"{p.label}: {axis}={value:.4f} mm outside travel_mm.{axis} [{lo:g}, {hi:g}]",
+            )
+
+    return _point_problems(plan, problems_at)
 
 
 def problem_path(campaign: CampaignConfig, problem: str) -> tuple[str, tuple]:
@@ -195,24 +206,23 @@ def check_sensor_ranges(
     plan: Plan, predict, half_range_mm: float, margin_mm: float = 0.0
 ) -> list[str]:
     """``predict(target) -> readings (3,)`` in mm (NaN: the beam misses its face)."""
-    found: dict[tuple[str, str], list[str]] = {}
-    counts: dict[str, int] = {}
-    for t in plan.trajectories:
-        targets = _targets_of(t)
-        counts[t.name] = len(targets)
-        for p in targets:
-            r = np.asarray(predict(p.target), dtype=float)
-            for name, value in zip("abc", r, strict=True):
-                if not np.isfinite(value):
-                    found.setdefault((t.name, f"miss {name}"), []).append(
-                        f"{p.label}: sensor {name}'s beam misses its face of the gauge block"
-                    )
-                elif abs(value) > half_range_mm - margin_mm:
-                    found.setdefault((t.name, f"range {name}"), []).append(
-                        f"{p.label}: sensor {name} predicted at {value:+.3f} mm, outside its "
-                        f"range ±{half_range_mm:g} mm"
-                    )
-    return _collapse(found, counts)
+
+    def problems_at(p: PlannedPoint) -> Iterator[tuple[str, str]]:
+        r = np.asarray(predict(p.target), dtype=float)
+        for name, value in zip("abc", r, strict=True):
+            if not np.isfinite(value):
+                yield (
+                    f"miss {name}",
+                    f"{p.label}: sensor {name}'s beam misses its face of the gauge block",
+                )
+            elif abs(value) > half_range_mm - margin_mm:
+                yield (
+                    f"range {name}",
+                    f"{p.label}: sensor {name} predicted at {value:+.3f} mm, outside its "
+                    f"range ±{half_range_mm:g} mm",
+                )
+
+    return _point_problems(plan, problems_at)
 
 
 def point_read_time_s(samples: int, read_time_s: float, sample_period_s: float) -> float:
