@@ -319,16 +319,22 @@ def _sim_of(study_path: Path, field: str, line: int | None, bench: Any, where: P
     return out
 
 
+def _named_file(study_path: Path, field: str, value: Any, line: int | None) -> Path:
+    """The existing file the study's ``field`` (bench, campaign) names, relative to the study."""
+    if not isinstance(value, str):
+        raise ConfigError(str(study_path), [(field, line, f"a {field} file path")])
+    path = (study_path.parent / value).resolve()
+    if not path.exists():
+        raise ConfigError(str(study_path), [(field, line, f"{field} file {path} not found")])
+    return path
+
+
 def _defaults_from_bench(study_path: Path, bench: Any, lines: dict) -> dict:
     """A Monte Carlo study of a given simulated bench."""
     from orthod.config import load_bench
 
     line = lines.get(("bench",))
-    if not isinstance(bench, str):
-        raise ConfigError(str(study_path), [("bench", line, "a bench file path")])
-    path = (study_path.parent / bench).resolve()
-    if not path.exists():
-        raise ConfigError(str(study_path), [("bench", line, f"bench file {path} not found")])
+    path = _named_file(study_path, "bench", bench, line)
     return _sim_of(study_path, "bench", line, load_bench(path), path)
 
 
@@ -337,11 +343,7 @@ def _defaults_from_campaign(study_path: Path, campaign: Any, lines: dict) -> dic
     from orthod.config import load_campaign
 
     line = lines.get(("campaign",))
-    if not isinstance(campaign, str):
-        raise ConfigError(str(study_path), [("campaign", line, "a campaign file path")])
-    path = (study_path.parent / campaign).resolve()
-    if not path.exists():
-        raise ConfigError(str(study_path), [("campaign", line, f"campaign file {path} not found")])
+    path = _named_file(study_path, "campaign", campaign, line)
     loaded = load_campaign(path)
     out = _sim_of(study_path, "campaign", line, loaded.bench, path)
     c = loaded.campaign
