@@ -18,10 +18,9 @@ RMS ≤ 1.1 × its closed-form u.
 
 from __future__ import annotations
 
-import argparse
 import time
 
-from table4 import GROUPS, table4_study  # benchmarks/ is on the path of its scripts
+from table4 import GROUPS, seeds_option, table4_study  # benchmarks/ is on the path of its scripts
 
 from orthod.config import AnalysisConfig
 from orthod.study import MonteCarloStudy, campaign_errors, summarize
@@ -33,23 +32,21 @@ def group_study(angle: float, seeds: int) -> MonteCarloStudy:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--seeds", type=int, default=2000)
-    args = ap.parse_args()
+    seeds = seeds_option()
     t0 = time.perf_counter()
     ok = True
     print(
-        f"{args.seeds} simulated campaigns per group; errors in deg (estimate − truth)\n"
+        f"{seeds} simulated campaigns per group; errors in deg (estimate − truth)\n"
         f"{'group':>8} {'pair':>4} | {'paper bias ± se':>20} {'paper rms':>10} | "
         f"{'orthod bias ± se':>20} {'orthod rms':>10} {'u (cf)':>8} | {'rms ratio':>9}  check"
     )
     for g, angle in enumerate(GROUPS, start=1):
-        st = group_study(angle, args.seeds)
+        st = group_study(angle, seeds)
         seed = 1000 + g
         paper = summarize(
-            campaign_errors(st, AnalysisConfig(method="paper"), args.seeds, seed), ["x", "y", "z"]
+            campaign_errors(st, AnalysisConfig(method="paper"), seeds, seed), ["x", "y", "z"]
         )
-        ours = summarize(campaign_errors(st, AnalysisConfig(), args.seeds, seed), ["x", "y", "z"])
+        ours = summarize(campaign_errors(st, AnalysisConfig(), seeds, seed), ["x", "y", "z"])
         for pair in ours:
             p, o = paper[pair], ours[pair]
             good = abs(o["bias_deg"]) < max(0.005, 3 * o["bias_se_deg"]) and o["rms_deg"] <= (

@@ -20,11 +20,10 @@ and the ratios single/two of RMS and |bias|; checks two passes'
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
-from table4 import GROUPS, table4_study  # benchmarks/ is on the path of its scripts
+from table4 import GROUPS, seeds_option, table4_study  # benchmarks/ is on the path of its scripts
 
 from orthod.study import MonteCarloStudy, campaign_errors, summarize
 
@@ -45,13 +44,11 @@ def group_study(angle: float, seeds: int, passes: int, signs: np.ndarray) -> Mon
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--seeds", type=int, default=2000)
-    args = ap.parse_args()
+    seeds = seeds_option()
     t0 = time.perf_counter()
     ok = True
     print(
-        f"{args.seeds} simulated campaigns per group and pass count; drift 1 µm/min per "
+        f"{seeds} simulated campaigns per group and pass count; drift 1 µm/min per "
         "sensor; errors in deg (estimate − truth)\n"
         f"{'group':>7} {'signs':>6} {'pair':>4} | {'1 pass bias ± se':>18} {'predicted':>9} "
         f"{'rms':>8} {'cov':>5} | {'2 passes bias ± se':>18} {'rms':>8} {'u':>8} {'cov':>5} | "
@@ -63,9 +60,9 @@ def main() -> None:
         label = "".join("+" if s > 0 else "-" for s in signs)
         res = {}
         for passes in (1, 2):
-            st = group_study(angle, args.seeds, passes, signs)
+            st = group_study(angle, seeds, passes, signs)
             res[passes] = summarize(
-                campaign_errors(st, st.analysis, args.seeds, 1000 + g), ["x", "y", "z"]
+                campaign_errors(st, st.analysis, seeds, 1000 + g), ["x", "y", "z"]
             )
         for pair in res[2]:
             one, two = res[1][pair], res[2][pair]

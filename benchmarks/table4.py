@@ -9,6 +9,7 @@ the sensors and the acquisition, so one function builds the study.
 
 from __future__ import annotations
 
+import argparse
 import math
 from typing import Any
 
@@ -60,3 +61,10 @@ def table4_study(
             ],
         }
     )
+
+
+def seeds_option(default: int = 2000) -> int:
+    """The benchmarks' one option, ``--seeds``: simulated campaigns per group."""
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=default)
+    return int(ap.parse_args().seeds)
