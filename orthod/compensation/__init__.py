@@ -3,5 +3,7 @@
 ``transform``: one implementation of r ↦ o + C·(r − o) and of the three skew
 factors, used by the daemon's orthogonal moves, verification runs, ``orthod
 export`` and ``orthod compensate``. ``export``: the factors in each
-controller's own terms. ``gcode``: a streaming G-code reader and rewriter.
+controller's own terms. ``gcode``: ``orthod compensate``, a program streamed
+through the rewriter (``gcode_rewriter``: modal state and commanded moves;
+``gcode_syntax``: reading a line; ``gcode_arcs``: arcs as chords).
 """

@@ -1,0 +1,102 @@
+"""G2/G3 arcs as points along them: the centre of an R arc, the sweep, the chords.
+
+Pure geometry in the program's true frame (mm): the rewriter
+(:mod:`orthod.compensation.gcode_rewriter`) resolves units, offsets and the
+plane before, and commands and writes the points after. What cannot be an arc
+raises :class:`ArcError`, which the rewriter turns into a refusal naming the
+line.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class ArcError(ValueError):
+    """An arc that cannot be drawn (its reason is the message)."""
+
+
+def radius_centre(
+    sa: float, sb: float, ea: float, eb: float, radius: float, clockwise: bool
+) -> tuple[float, float]:
+    """The centre (a, b) of the R form's arc from (sa, sb) to (ea, eb), in the plane's axes.
+
+    R > 0 is the short way round, R < 0 the long way (RS274NGC).
+    """
+    da, db = ea - sa, eb - sb
+    chord = math.hypot(da, db)
+    if chord < 1e-9:
+        raise ArcError("an R arc cannot be a full circle (give I, J, K)")
+    half = chord / 2
+    if half > abs(radius) + 1e-6:
+        raise ArcError(f"R {abs(radius):.4f} mm is shorter than half the chord")
+    h = math.sqrt(max(radius * radius - half * half, 0.0))
+    # Counter-clockwise with the centre on the chord's left is the short way round.
+    side = 1.0 if (not clockwise) == (radius > 0) else -1.0
+    la, lb = -db / chord, da / chord
+    return sa + da / 2 + side * h * la, sb + db / 2 + side * h * lb
+
+
+def arc_points(
+    start: tuple[float, float, float],
+    end: tuple[float, float, float],
+    centre: tuple[float, float],
+    plane: tuple[int, int, int],
+    *,
+    clockwise: bool,
+    full: bool,
+    turns: float,
+    chord_tol_mm: float,
+) -> np.ndarray:
+    """The points (n + 1, 3) from ``start`` to exactly ``end`` whose chords stay
+    within ``chord_tol_mm`` of the arc (helical along the plane's normal).
+
+    ``plane`` (a, b, normal) axis indices; ``centre`` in (a, b); ``full``: an
+    I/J/K arc ending where it starts is a whole circle; ``turns`` the P word.
+    Refused: zero radius, an end point off its circle by more than 0.005 mm
+    and 0.1 % (GRBL's rule), P not a whole number ≥ 1.
+    """
+    ia, ib, inorm = plane
+    ca, cb = centre
+    sa, sb = start[ia], start[ib]
+    ea, eb = end[ia], end[ib]
+    r0 = math.hypot(sa - ca, sb - cb)
+    r1 = math.hypot(ea - ca, eb - cb)
+    if r0 < 1e-9:
+        raise ArcError("an arc of zero radius")
+    if abs(r1 - r0) > 0.005 and abs(r1 - r0) > 0.001 * r0:
+        raise ArcError(
+            f"the arc's end point is {abs(r1 - r0):.4f} mm off its circle (radius "
+            f"{r0:.4f} mm at the start, {r1:.4f} mm at the end)"
+        )
+    t0 = math.atan2(sb - cb, sa - ca)
+    t1 = math.atan2(eb - cb, ea - ca)
+    if clockwise:
+        sweep = -((t0 - t1) % (2 * math.pi))
+        if full or sweep == 0.0:
+            sweep = -2 * math.pi
+    else:
+        sweep = (t1 - t0) % (2 * math.pi)
+        if full or sweep == 0.0:
+            sweep = 2 * math.pi
+    if turns < 1 or not float(turns).is_integer():
+        raise ArcError("P (turns) of an arc must be a whole number ≥ 1")
+    sweep += math.copysign(2 * math.pi * (turns - 1), sweep)
+    rmax = max(r0, r1)
+    if rmax <= chord_tol_mm:
+        n = 1
+    else:
+        step = 2 * math.acos(1 - chord_tol_mm / rmax)
+        n = max(1, math.ceil(abs(sweep) / step))
+    f = np.arange(1, n + 1) / n
+    phi = t0 + sweep * f
+    rad = r0 + (r1 - r0) * f
+    pts = np.empty((n + 1, 3))
+    pts[0] = start
+    pts[1:, ia] = ca + rad * np.cos(phi)
+    pts[1:, ib] = cb + rad * np.sin(phi)
+    pts[1:, inorm] = start[inorm] + (end[inorm] - start[inorm]) * f
+    pts[-1] = end  # exactly the programmed end: no drift into the next line
+    return pts
