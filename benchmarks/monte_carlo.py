@@ -46,13 +46,13 @@ def main() -> None:
     sigma = np.diag(sd**2)
 
     # the synthetic truth: the fitted model (what analyze(method: monte-carlo) uses)
-    from orthod.estimate.analysis import _fit_stats, fit_trajectories
+    from orthod.estimate.line_fits import fit_stats, fit_trajectories
 
     cfg = AnalysisConfig()
     raw = [t.s for t in trajs]
     travels = [t.travel() for t in trajs]
     fits = fit_trajectories(trajs, cfg, raw)
-    models = [_fit_stats(f, p, tr).model for f, p, tr in zip(fits, raw, travels, strict=True)]
+    models = [fit_stats(f, p, tr).model for f, p, tr in zip(fits, raw, travels, strict=True)]
     outliers = cfg.outliers.rule()  # the defaults: robust, k 3, at most 20 %
 
     t0 = time.perf_counter()

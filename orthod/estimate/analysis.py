@@ -2,11 +2,14 @@
 
 ``analyze`` is pure: arrays in (one :class:`TrajectorySamples` per
 trajectory, in campaign order), the results document of docs/reference.md §5 out.
+It runs the steps in order and assembles the document; the steps live in
+``line_fits`` (the lines), ``drift_removal`` (two passes), ``calibration``,
+``uncertainty`` and ``budget``. ``TrajectorySamples`` (``samples``) and
+``fit_trajectories`` stay importable from here.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -22,8 +25,16 @@ from orthod.estimate.angles import (
 from orthod.estimate.budget import budget_record, calibration_u_record
 from orthod.estimate.calibration import ScaleCalibration, fit_scale_calibration
 from orthod.estimate.compensation import compensation_from_axes, stage_axes
-from orthod.estimate.drift import DriftFit, check_separable, fit_drift
-from orthod.estimate.lines import LineFit, best_fit, fit_with_rejection
+from orthod.estimate.drift import DriftFit
+from orthod.estimate.drift_removal import (
+    drift_plan,
+    drift_record,
+    remove_drift,
+    reversal_records,
+)
+from orthod.estimate.line_fits import fit_stats, fit_trajectories, refit, slope_per_travel
+from orthod.estimate.lines import LineFit
+from orthod.estimate.samples import TrajectorySamples
 from orthod.estimate.settings import AnalysisConfig
 from orthod.estimate.straightness import (
     straightness,
@@ -38,128 +49,9 @@ from orthod.estimate.uncertainty import (
     noise_covariance,
 )
 
+__all__ = ["RESULTS_SCHEMA", "TrajectorySamples", "analyze", "fit_trajectories", "short_lines"]
+
 RESULTS_SCHEMA = "orthod.results/1"
-
-
-@dataclass(frozen=True)
-class TrajectorySamples:
-    """The recorded points of one trajectory (rows of samples.csv)."""
-
-    name: str
-    index: np.ndarray  # (N,) point index along the trajectory
-    cmd: np.ndarray  # (N, 3) commanded stage position, mm, O-XYZ
-    enc: np.ndarray | None  # (N, 3) encoder readings, mm, O-XYZ (None: no encoders)
-    s: np.ndarray  # (N, 3) mean sensor readings u, v, w, mm, Q-UVW
-    s_sd: np.ndarray | None = None  # (N, 3) their standard deviation over n reads
-    n: np.ndarray | None = None  # (N,) reads averaged per point
-    time_s: np.ndarray | None = None  # (N,) s since the run's start (samples.csv time_s)
-    pass_: np.ndarray | None = None  # (N,) 0 on the way out, 1 on the way back (None: all 0)
-
-    @property
-    def passes(self) -> np.ndarray:
-        """(N,) the pass of each point: 0 out, 1 back."""
-        if self.pass_ is None:
-            return np.zeros(len(self.index), dtype=int)
-        return np.asarray(self.pass_, dtype=int)
-
-    @property
-    def two_pass(self) -> bool:
-        """Points of both passes (out and back over the same line)."""
-        p = self.passes
-        return bool(np.any(p == 1) and np.any(p == 0))
-
-    @property
-    def stage_positions(self) -> np.ndarray:
-        """The position truth: encoders where present, else the commands."""
-        return self.enc if self.enc is not None else self.cmd
-
-    def stage_direction(self) -> np.ndarray:
-        """Unit direction of travel in stage coordinates (first to last command).
-
-        First and last by index, so that a return pass (rows in the order taken)
-        does not fold the line onto itself.
-        """
-        idx = np.asarray(self.index)
-        span = self.cmd[int(np.argmax(idx))] - self.cmd[int(np.argmin(idx))]
-        norm = float(np.linalg.norm(span))
-        if norm < 1e-12:
-            raise EstimationError(f"trajectory {self.name!r}: zero travel (commands do not move)")
-        return span / norm
-
-    def travel(self) -> np.ndarray:
-        """Distance travelled from the first point along the stage direction, mm."""
-        pos = self.stage_positions
-        return (pos - pos[0]) @ self.stage_direction()
-
-
-def _slope(fit: LineFit, points: np.ndarray, travel: np.ndarray) -> np.ndarray:
-    """Measured advance per mm of stage travel (vector, measurement frame)."""
-    used = fit.used
-    along = fit.line.along(points[used])
-    t = travel[used] - travel[used].mean()
-    var = float(t @ t)
-    if var <= 0:
-        raise EstimationError("zero travel among the points used")
-    return fit.line.direction * float(along @ t) / var
-
-
-def fit_trajectories(
-    trajs: list[TrajectorySamples],
-    cfg: AnalysisConfig,
-    points: list[np.ndarray],
-    resolution_mm: float = 0.0,
-) -> list[LineFit]:
-    rule = cfg.outliers.rule()
-    return [
-        fit_with_rejection(p, t.travel(), **rule, resolution_mm=resolution_mm, name=t.name)
-        for t, p in zip(trajs, points, strict=True)
-    ]
-
-
-def _refit(fit: LineFit, points: np.ndarray, travel: np.ndarray, name: str) -> LineFit:
-    """The same points kept, fitted again (after the scale correction)."""
-    line = best_fit(points[fit.used], travel[fit.used], name)
-    return LineFit(
-        line=line,
-        used=fit.used,
-        rejected=fit.rejected,
-        threshold_mm=fit.threshold_mm,
-        noise_mm=fit.noise_mm,
-    )
-
-
-@dataclass(frozen=True)
-class _FitStats:
-    """Per trajectory, what the uncertainty needs (raw readings, used points)."""
-
-    slope: np.ndarray  # (3,) raw readings per mm of travel
-    sxx: float  # Σ (t − t̄)², mm²
-    scatter: np.ndarray  # (3, 3) Σ ρρᵀ of the raw residuals about the raw line
-    n_used: int
-    direction: np.ndarray  # raw line direction
-    model: np.ndarray  # (N, 3) the fitted model's raw readings at every point
-
-
-def _fit_stats(fit: LineFit, points: np.ndarray, travel: np.ndarray) -> _FitStats:
-    used = fit.used
-    p, t = points[used], travel[used]
-    tbar = t.mean()
-    tc = t - tbar
-    sxx = float(tc @ tc)
-    if sxx <= 0:
-        raise EstimationError("zero travel among the points used")
-    slope = tc @ (p - fit.point) / sxx
-    rel = p - fit.point
-    perp = rel - np.outer(rel @ fit.direction, fit.direction)
-    model = fit.point + np.outer(travel - tbar, slope)
-    return _FitStats(
-        slope=slope,
-        sxx=sxx,
-        scatter=perp.T @ perp,
-        n_used=int(used.sum()),
-        direction=fit.direction,
-        model=model,
-    )
 
 
 def _calibration(
@@ -233,85 +125,6 @@ def _straightness_u(
     return straightness_noise_record(st, along, var, source)
 
 
-def _drift_plan(trajs: list[TrajectorySamples], cfg: AnalysisConfig) -> tuple[bool, bool]:
-    """(fit the passes' reversals and perhaps a drift at all, estimate the drift rates).
-
-    ``drift: auto`` estimates when some line was run out and back; ``estimate``
-    always (an error when the data cannot separate it); ``none`` never (two
-    passes still have their reversals fitted, a constant per line).
-    """
-    two = any(t.two_pass for t in trajs)
-    if cfg.drift == "none":
-        return two, False
-    if cfg.drift == "auto" and not two:
-        return False, False
-    missing = [t.name for t in trajs if t.time_s is None]
-    if missing:
-        if cfg.drift == "estimate":
-            raise EstimationError(
-                "analysis.drift: estimate needs the time of every point (samples.csv "
-                f"time_s); trajectories {', '.join(repr(n) for n in missing)} have none"
-            )
-        return two, False
-    return True, True
-
-
-def _remove_drift(
-    trajs: list[TrajectorySamples],
-    cfg: AnalysisConfig,
-    raw: list[np.ndarray],
-    travels: list[np.ndarray],
-    resolution_mm: float,
-    estimate: bool,
-) -> tuple[list[np.ndarray], list[LineFit], DriftFit]:
-    """Drift (when ``estimate``) and reversals fitted jointly with the lines and removed.
-
-    Fitted on every point, removed, the gross-error rejection run on what
-    remains, fitted again on the points it kept, removed from the raw
-    readings; the lines are refitted on the same points. Returns the
-    corrected readings, the line fits and the drift fit (B = 1).
-    """
-    names = [t.name for t in trajs]
-    times = [
-        (np.asarray(t.time_s, float) if t.time_s is not None else np.zeros(len(t.index))) / 60.0
-        for t in trajs
-    ]
-    passes = [t.passes for t in trajs]
-    batch = [p[None] for p in raw]
-    first = fit_drift(batch, travels, times, passes, None, estimate_rate=estimate)
-    if estimate:
-        try:
-            check_separable(first, names)
-        except EstimationError:
-            if cfg.drift == "estimate":
-                raise
-            # auto: e.g. a return pass cut short after a point or two; reversals only
-            estimate = False
-            first = fit_drift(batch, travels, times, passes, None, estimate_rate=False)
-    corrected = [first.correct(j, b, times[j], passes[j])[0] for j, b in enumerate(batch)]
-    fits = fit_trajectories(trajs, cfg, corrected, resolution_mm)
-    used = [f.used[None] for f in fits]
-    drift = fit_drift(batch, travels, times, passes, used, estimate_rate=estimate)
-    corrected = [drift.correct(j, b, times[j], passes[j])[0] for j, b in enumerate(batch)]
-    fits = [
-        _refit(f, p, tr, n) for f, p, tr, n in zip(fits, corrected, travels, names, strict=True)
-    ]
-    return corrected, fits, drift
-
-
-def _drift_record(drift: DriftFit, noise_var: np.ndarray) -> dict[str, Any]:
-    """results.json ``drift``: each sensor's rate and its standard uncertainty, mm/min."""
-    u = drift.rate_u(noise_var[None])[0]
-    return {
-        name: {
-            "rate_mm_per_min": float(drift.rate[0, i]),
-            "u_mm_per_min": float(u[i]),
-            "reading": reading,
-        }
-        for i, (name, reading) in enumerate(zip("abc", "uvw", strict=True))
-    }
-
-
 #: a line shorter than this many times its readings' scatter (or resolution) gives
 #: an angle whose U is not trustworthy: the Monte Carlo coverage of ±U falls to
 #: 87 % at 4.8× (48 µm of travel at 10 µm noise) and is undefined below
@@ -353,23 +166,20 @@ def analyze(
     raw = [np.asarray(t.s, dtype=float) for t in trajs]
     travels = [t.travel() for t in trajs]
     names = [t.name for t in trajs]
-    fit_passes, estimate_drift = _drift_plan(trajs, cfg)
+    fit_passes, estimate_drift = drift_plan(trajs, cfg)
     drift: DriftFit | None = None
     if fit_passes:
         # from here on "raw" are the readings with drift and reversals removed
-        raw, raw_fits, drift = _remove_drift(
-            trajs, cfg, raw, travels, resolution_mm, estimate_drift
-        )
+        raw, raw_fits, drift = remove_drift(trajs, cfg, raw, travels, resolution_mm, estimate_drift)
     else:
         raw_fits = fit_trajectories(trajs, cfg, raw, resolution_mm)
-    stats = [_fit_stats(f, p, tr) for f, p, tr in zip(raw_fits, raw, travels, strict=True)]
+    stats = [fit_stats(f, p, tr) for f, p, tr in zip(raw_fits, raw, travels, strict=True)]
 
     cal, cal_note = _calibration(trajs, cfg, raw, raw_fits)
     if cal is not None:
         points = [cal.correct(p) for p in raw]
         fits = [
-            _refit(f, p, tr, n)
-            for f, p, tr, n in zip(raw_fits, points, travels, names, strict=True)
+            refit(f, p, tr, n) for f, p, tr, n in zip(raw_fits, points, travels, names, strict=True)
         ]
     else:
         points, fits = raw, raw_fits
@@ -404,20 +214,8 @@ def analyze(
     if drift is not None:
         noise_var = np.maximum(drift.noise_var[0], resolution_mm**2 / 12.0)
         factors = cal.factors if cal is not None else np.ones(3)
-        rev_u = drift.reversal_u(noise_var[None])[0]
-        for j, (t, f) in enumerate(zip(trajs, fits, strict=True)):
-            if not drift.two_pass[j]:
-                continue
-            # r̂ is at the same ruler reading; the stage's reversal error is at the same
-            # target (ISO 230-2): add what the rulers saw the passes land apart
-            tr, pas, used = travels[j], t.passes, f.used
-            gap = tr[used & (pas == 1)].mean() - tr[used & (pas == 0)].mean()
-            # in the calibrated readings' units, as the line itself
-            vec = (drift.reversal[0, j] + drift.slope[0, j] * gap) / factors
-            vec_u = rev_u[j] / factors
-            lines[t.name]["reversal_mm"] = float(vec @ f.direction)
-            lines[t.name]["reversal_u_mm"] = float(np.sqrt(np.sum((vec_u * f.direction) ** 2)))
-            lines[t.name]["reversal_vector_mm"] = vec.tolist()
+        for name, rec in reversal_records(drift, trajs, fits, travels, factors, noise_var).items():
+            lines[name].update(rec)
 
     for i, j, _ in pairs(names):
         if float(np.linalg.norm(np.cross(fits[i].direction, fits[j].direction))) < 1e-9:
@@ -532,7 +330,7 @@ def analyze(
     compensation: dict[str, Any] | None
     try:
         slopes_c = np.array(
-            [_slope(f, p, tr) for f, p, tr in zip(fits, points, travels, strict=True)]
+            [slope_per_travel(f, p, tr) for f, p, tr in zip(fits, points, travels, strict=True)]
         )
         comp = compensation_from_axes(stage_axes(stage_dirs, slopes_c))
         compensation = {
@@ -579,7 +377,7 @@ def analyze(
     if short:
         doc["warnings"] = list(short.values())
     if drift is not None and drift.estimated:
-        doc["drift"] = _drift_record(drift, noise_var)
+        doc["drift"] = drift_record(drift, noise_var)
     if cal is not None:
         cal_doc = cal.record("encoders")
         cal_doc.update(calibration_u_record(cal.factors, cf.scale_factor_u(), cfg.uncertainty.k))
