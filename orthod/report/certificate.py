@@ -1,6 +1,8 @@
-"""The certificate page of the report: the headline, the results a metrologist signs,
-their uncertainty budget, straightness against its noise floor, the scale
-factors with their uncertainty, and traceability.
+"""The certificate page of the report: the headline, the results a metrologist signs
+(squareness, straightness against its noise floor), traceability and the
+signature. The uncertainty budget and the scale factors' uncertainty, shown in
+the details, are :mod:`orthod.report.uncertainty_sections`; the traceability
+table is :mod:`orthod.report.traceability_section`.
 
 Units of the trade beside the angles: squareness in µm/m (ISO 230-1: the
 out-of-square per metre of travel, tan of the deviation; sign as the
@@ -17,7 +19,22 @@ from typing import Any
 from orthod.estimate.angles import pair_name
 from orthod.report.markup import e, fmt, table, verdict_cell
 from orthod.report.run import RunData, plane_axis, trajectory_groups
-from orthod.traceability import traceability
+from orthod.report.traceability_section import run_meta, traceability_html
+from orthod.report.uncertainty_sections import budget_html, calibration_html
+
+# budget_html and calibration_html (the details' sections) stay importable from here
+__all__ = [
+    "budget_html",
+    "calibration_html",
+    "certificate_html",
+    "headline_html",
+    "plane_labels",
+    "run_meta",
+    "squareness_html",
+    "straightness_html",
+    "traceability_html",
+    "worst_pair",
+]
 
 # the certificate page stays one A4 page: longer lists go to the details
 MAX_CERT_PAIRS = 12
@@ -65,24 +82,10 @@ def _bench(campaign: dict[str, Any]) -> dict[str, Any]:
 
 
 def stage_name(run: RunData) -> str:
+    """The stage under test as the report names it: campaign meta, else bench, else campaign."""
     meta = run.campaign.get("meta") or {}
     bench = _bench(run.campaign)
     return str(meta.get("stage") or bench.get("name") or run.campaign.get("name") or "stage")
-
-
-def run_meta(run: RunData) -> dict:
-    """results.json's ``meta``, or the same rebuilt from campaign.yaml and events.jsonl."""
-    meta = (run.results or {}).get("meta")
-    if isinstance(meta, dict):
-        return meta
-    start = next((ev for ev in run.events if ev.get("event") == "start"), {})
-    return traceability(
-        run.campaign,
-        campaign_file=start.get("campaign_file"),
-        bench_file=start.get("bench_file"),
-        started_utc=run.status.started,
-        ended_utc=run.status.ended,
-    )
 
 
 def headline_html(run: RunData, partial: list[str] | None) -> str:
@@ -163,6 +166,7 @@ def _certificate_pairs(results: dict, names: list[str]) -> tuple[list[str], str]
 
 
 def squareness_html(results: dict, names: list[str]) -> str:
+    """The squareness table: each listed pair's angle, deviation in four units, U, verdict."""
     angles = results.get("angles") or {}
     keys, note = _certificate_pairs(results, names)
     head = [
@@ -208,6 +212,7 @@ def squareness_html(results: dict, names: list[str]) -> str:
 
 
 def straightness_rows(results: dict) -> list[tuple[str, dict, dict | None]]:
+    """(name, line record, its ``straightness_u`` or None) of each line in results.json."""
     return [
         (name, ln, ln.get("straightness_u") if isinstance(ln.get("straightness_u"), dict) else None)
         for name, ln in (results.get("lines") or {}).items()
@@ -267,281 +272,6 @@ def straightness_html(results: dict) -> str:
             "the axis's straightness."
         )
     return table(head, rows, "straightness", attrs) + f'<p class="small">{text}</p>' + note
-
-
-def _fmt_input(u: Any, unit: str) -> str:
-    if isinstance(u, dict):
-        if unit == "mm":
-            return ", ".join(f"{e(k)} {fmt(v, '.2f', 1000)} µm" for k, v in u.items())
-        return ", ".join(f"{e(k)} {fmt(v, '.2e')}" for k, v in u.items())
-    if unit == "mm":
-        return f"{fmt(u, '.3g', 1000)} µm"
-    if unit == "deg":
-        return f"{fmt(u, '.3g')}°"
-    return fmt(u, ".3g")
-
-
-def budget_html(results: dict) -> str:
-    """One ISO/IEC Guide 98-3 budget table per pair."""
-    budget = results.get("uncertainty_budget")
-    if not isinstance(budget, dict) or not isinstance(budget.get("pairs"), dict):
-        return "<p>No uncertainty budget in results.json (analysed by an older orthod).</p>"
-    angles = results.get("angles") or {}
-    head = [
-        "component",
-        "type",
-        "input quantity",
-        "u(x<sub>i</sub>)",
-        "distribution",
-        "c<sub>i</sub> / ° per unit",
-        "u<sub>i</sub>(θ) / °",
-        "u<sub>i</sub> / µm/m",
-        "share of u²",
-    ]
-    out = [
-        f"<p>{e(budget.get('method', ''))}. c<sub>i</sub> is given where the input is one "
-        "number; a Type-B input the analysis file does not give is listed as not included. "
-        "Its rows' quadrature sum is the angle's u.</p>"
-    ]
-    pairs = list(budget["pairs"].items())
-    tables = []
-    for pair, b in pairs:
-        rows = []
-        for r in b.get("components") or []:
-            rows.append(
-                [
-                    e(r.get("name")),
-                    e(r.get("type")),
-                    e(r.get("input"))
-                    + (f'<br><span class="small">{e(r["notes"])}</span>' if r.get("notes") else ""),
-                    _fmt_input(r.get("u_input"), str(r.get("unit"))),
-                    e(r.get("distribution")),
-                    fmt(r.get("sensitivity_deg_per_unit"), ".3g"),
-                    fmt(r.get("u_deg"), ".5f"),
-                    fmt(r.get("u_deg"), ".1f", math.pi / 180 * 1e6),
-                    fmt(r.get("share"), ".2%"),
-                ]
-            )
-        k = budget.get("k", 2)
-        rows.append(
-            [
-                "<b>combined standard uncertainty u</b>",
-                "",
-                "",
-                "",
-                "",
-                "",
-                f"<b>{fmt(b.get('u_deg'), '.5f')}</b>",
-                fmt(b.get("u_deg"), ".1f", math.pi / 180 * 1e6),
-                "100 %",
-            ]
-        )
-        rows.append(
-            [
-                f"<b>expanded uncertainty U = k·u, k = {e(k)}</b>",
-                "",
-                "",
-                "",
-                "",
-                "",
-                f"<b>{fmt(b.get('U_deg'), '.5f')}</b>",
-                fmt(b.get("U_deg"), ".1f", math.pi / 180 * 1e6),
-                "",
-            ]
-        )
-        reported = (angles.get(pair) or {}).get("u_deg")
-        extra = ""
-        if (
-            isinstance(reported, int | float)
-            and isinstance(b.get("u_deg"), int | float)
-            and abs(reported - b["u_deg"]) > 0.01 * max(reported, 1e-300)
-        ):
-            extra = (
-                f'<p class="small">The reported u of {e(pair)} ({fmt(reported, ".5f")}°) is '
-                "the Monte Carlo one; the budget is the closed form's.</p>"
-            )
-        tables.append(
-            f'<h3 id="budget-{e(pair)}">Pair {e(pair)}</h3>'
-            + table(head, rows, "budget", [f'data-pair="{e(pair)}"'] * len(rows))
-            + extra
-        )
-    if len(tables) > 15:
-        out.append(
-            f"<details><summary>Budgets of all {len(tables)} pairs</summary>{''.join(tables)}</details>"
-        )
-    else:
-        out.extend(tables)
-    return "".join(out)
-
-
-def calibration_html(results: dict) -> str:
-    """Scale factors with their uncertainty, and the tilt each implies, as an interval."""
-    cal = results.get("calibration")
-    note = (results.get("method") or {}).get("scale_calibration_note")
-    if not isinstance(cal, dict) or not cal.get("scale_factors"):
-        return f"<p>No scale calibration was applied{': ' + e(note) if note else ''}.</p>"
-    k = cal["scale_factors"]
-    u = cal.get("scale_factor_u") or {}
-    big = cal.get("scale_factor_U") or {}
-    intervals = cal.get("tilt_interval_deg") or {}
-    bounds = cal.get("tilt_upper_bound_deg") or {}
-    below = set(cal.get("below_one") or [])
-    kk = cal.get("k", 2)
-    rows, attrs = [], []
-    for ax in ("u", "v", "w"):
-        if ax in intervals:
-            lo, hi = intervals[ax]
-            tilt = f"{fmt(lo, '.2f')}° to {fmt(hi, '.2f')}°"
-        elif ax in bounds:
-            tilt = f"not resolved: k is 1 within U (tilt ≤ {fmt(bounds[ax], '.2f')}°)"
-        elif ax in below:
-            tilt = "none: k is below 1 beyond U — not a tilt (a gain error of the analog chain)"
-        elif not u:
-            tilt = "— (no uncertainty in results.json)"
-        else:
-            tilt = "—"
-        rows.append(
-            [
-                e(ax),
-                fmt(k.get(ax), ".6f"),
-                fmt(u.get(ax), ".6f"),
-                fmt(big.get(ax), ".6f"),
-                tilt,
-            ]
-        )
-        attrs.append(f'data-sensor="{e(ax)}"')
-    return (
-        f"<p>Encoder-referenced scale calibration ({e(cal.get('source', ''))}): each reading "
-        "was divided by its sensor's factor k before the lines were fitted. A beam tilted "
-        "from its face's normal reads k = 1/cos(tilt) ≥ 1; the tilt is given as the interval "
-        f"k ± U maps to (U = k·u, k = {e(kk)}), and only where that interval excludes 0°.</p>"
-        + table(
-            ["sensor", "scale factor k", "u(k)", "U(k)", "implied beam tilt"], rows, "scale", attrs
-        )
-    )
-
-
-def _device_lines(dev: dict) -> list[list[str]]:
-    rows: list[list[str]] = []
-    kind = dev.get("kind", "—")
-    if kind == "simulated":
-        s = dev.get("sensors") or {}
-        rows.append(
-            [
-                "devices",
-                e(
-                    f"simulated bench, seed {dev.get('seed')}: sensors {s.get('model')} "
-                    f"(noise {fmt(s.get('noise_sd_mm'), '.3g', 1000)} µm per read), encoders "
-                    f"{fmt((dev.get('encoders') or {}).get('resolution_mm'), '.3g', 1000)} µm"
-                ),
-            ]
-        )
-        return rows
-    if kind != "hardware":
-        return [["devices", e(kind)]]
-    s = dev.get("sensors")
-    if s:
-        parts = []
-        for name, ch in (s.get("channels") or {}).items():
-            ident = ", ".join(
-                f"{k} {ch[k]}"
-                for k in ("make", "serial", "certificate", "calibrated_on")
-                if ch.get(k)
-            )
-            parts.append(
-                f"{name}: ch {ch.get('channel')} {ch.get('model') or ''} "
-                f"{fmt(ch.get('mm_per_volt'), '.6g')} mm/V, offset {fmt(ch.get('offset_mm'), '.6g')} mm, "
-                f"sign {ch.get('sign'):+d}" + (f" ({ident})" if ident else "")
-            )
-        rows.append(
-            [
-                "sensors",
-                e(f"{s.get('driver')} on {s.get('port')}, device {s.get('device_id')}: ")
-                + "<br>".join(e(p) for p in parts),
-            ]
-        )
-    enc = dev.get("encoders")
-    if enc:
-        ids = "; ".join(
-            f"{ax}: " + ", ".join(f"{k} {v}" for k, v in ident.items())
-            for ax, ident in (enc.get("axes") or {}).items()
-            if ident
-        )
-        rows.append(
-            [
-                "encoders",
-                e(
-                    f"{enc.get('driver')} on {enc.get('port')}"
-                    + (f", device {enc['device_id']}" if enc.get("device_id") else "")
-                    + (f", {enc['counts_per_mm']} counts/mm" if enc.get("counts_per_mm") else "")
-                    + (f" ({ids})" if ids else "")
-                ),
-            ]
-        )
-    st = dev.get("stage")
-    if st:
-        ident = ", ".join(f"{k} {st[k]}" for k in ("make", "model", "serial") if st.get(k))
-        rows.append(
-            [
-                "stage",
-                e(f"{st.get('driver')} on {st.get('port')}" + (f" ({ident})" if ident else "")),
-            ]
-        )
-    return rows
-
-
-def traceability_html(run: RunData) -> str:
-    meta = run_meta(run)
-    camp = meta.get("campaign") or {}
-    bench = meta.get("bench") or {}
-    cond = meta.get("conditions") or {}
-    runinfo = meta.get("run") or {}
-
-    def file_cell(rec: dict) -> str:
-        if rec.get("file"):
-            return (
-                e(f"{rec.get('name')} — {rec['file']}, SHA-256 ")
-                + f"<code>{e(rec.get('sha256'))}</code>"
-            )
-        return e(f"{rec.get('name')} (inline or not recorded)")
-
-    rows = [
-        ["orthod", e(meta.get("orthod_version", "—"))],
-        ["campaign", file_cell(camp)],
-        [
-            "bench",
-            file_cell(bench)
-            + (
-                f'<br><span class="small">settings SHA-256 <code>{e(bench["settings_sha256"])}</code></span>'
-                if bench.get("settings_sha256")
-                else ""
-            ),
-        ],
-    ]
-    rows += _device_lines(meta.get("devices") or {})
-    labels = {
-        "stage": "stage under test",
-        "artifact": "artifact",
-        "operator": "operator",
-        "location": "location",
-        "temperature_c": "temperature",
-        "humidity_pct": "humidity",
-        "notes": "notes",
-    }
-    for key, label in labels.items():
-        v = cond.get(key)
-        if v is None:
-            if key in ("operator", "temperature_c"):
-                rows.append([label, '<span class="small">not given (campaign meta)</span>'])
-            continue
-        unit = {"temperature_c": " °C", "humidity_pct": " %"}.get(key, "")
-        rows.append([label, e(f"{v}{unit}")])
-    for k, v in (cond.get("labels") or {}).items():
-        rows.append([e(k), e(v)])
-    rows.append(["run started (UTC)", e(runinfo.get("started_utc") or run.status.started or "—")])
-    rows.append(["run ended (UTC)", e(runinfo.get("ended_utc") or run.status.ended or "—")])
-    rows.append(["run directory", e(run.run_dir.name)])
-    return table(["", ""], rows, "kv traceability")
 
 
 def certificate_html(run: RunData, partial: list[str] | None) -> str:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from orthod.estimate.angles import pairs
-from orthod.report.certificate import budget_html, calibration_html, certificate_html, plane_labels
+from orthod.report.certificate import certificate_html, plane_labels
 from orthod.report.figures import FigureFile
 from orthod.report.markup import e
 from orthod.report.markup import fmt as _f
@@ -29,6 +29,7 @@ from orthod.report.run import (
     straightness_record,
     trajectory_groups,
 )
+from orthod.report.uncertainty_sections import budget_html, calibration_html
 from orthod.report.verification import verification_html
 
 
