@@ -11,7 +11,6 @@ import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import yaml
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -40,7 +39,10 @@ from orthod.estimate.settings import EncoderBudgetConfig as EncoderBudgetConfig
 from orthod.estimate.settings import OutlierConfig as OutlierConfig
 from orthod.estimate.settings import SensorBudgetConfig as SensorBudgetConfig
 from orthod.estimate.settings import UncertaintyConfig as UncertaintyConfig
-from orthod.yamlio import YamlRefused, load_yaml
+from orthod.settings_files import format_loc as format_loc
+from orthod.settings_files import read_yaml as read_yaml
+from orthod.settings_files import validate_file
+from orthod.settings_files import validation_problems as validation_problems
 from sim_backends.config import SimConfig, SimStageConfig
 
 Vec3 = tuple[float, float, float]
@@ -329,141 +331,20 @@ class CampaignConfig(_Strict):
 
 
 # -- loading -------------------------------------------------------------------
-def _line_map(node: yaml.Node, path: tuple = (), out: dict | None = None) -> dict:
-    """Field path → 1-based line of its key (or item) in the YAML text."""
-    out = {} if out is None else out
-    if isinstance(node, yaml.MappingNode):
-        for key, value in node.value:
-            p = (*path, key.value)
-            out[p] = key.start_mark.line + 1
-            _line_map(value, p, out)
-    elif isinstance(node, yaml.SequenceNode):
-        for i, item in enumerate(node.value):
-            p = (*path, i)
-            out[p] = item.start_mark.line + 1
-            _line_map(item, p, out)
-    return out
-
-
-def read_yaml(path: Path) -> tuple[Any, dict]:
-    """Parse a YAML file; returns (data, line map). Errors name the file and line."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(str(path), [("", None, "file not found")]) from None
-    except IsADirectoryError:
-        raise ConfigError(str(path), [("", None, "is a directory, not a file")]) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(str(path), [("", None, f"cannot read: {exc}")]) from None
-    try:
-        data, node = load_yaml(text)  # bounded: size, aliases, duplicate keys
-    except YamlRefused as exc:
-        mark = exc.problem_mark
-        raise ConfigError(
-            str(path), [("", mark.line + 1 if mark is not None else None, exc.problem)]
-        ) from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        line = mark.line + 1 if mark is not None else None
-        reason = getattr(exc, "problem", None) or str(exc)
-        raise ConfigError(str(path), [("", line, f"YAML syntax error: {reason}")]) from None
-    return data, (_line_map(node) if node is not None else {})
-
-
-def format_loc(loc: tuple, data: Any) -> tuple[tuple, str]:
-    """Turn a pydantic error location into the path of the field in the data.
-
-    Pydantic puts labels into locations that are not keys of the file: the
-    tag of a tagged union (the section's ``driver``) and validator names.
-    Walking the data alongside tells them apart.
-    """
-    path: list = []
-    cur = data
-    for part in loc:
-        if isinstance(cur, dict) and part not in cur and part == cur.get("driver"):
-            continue  # tagged-union label
-        if isinstance(part, str) and part.startswith(("function-", "tagged-union[", "union[")):
-            continue
-        if isinstance(part, str) and not isinstance(cur, dict):
-            # a union member's label (``literal['x','y','z']``, ``tuple[…]``): only a
-            # mapping has string keys, so it is no field of the file
-            continue
-        path.append(part)
-        if isinstance(cur, dict):
-            cur = cur.get(part)
-        elif isinstance(cur, list) and isinstance(part, int) and 0 <= part < len(cur):
-            cur = cur[part]
-        else:
-            cur = None
-    text = ""
-    for part in path:
-        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
-    return tuple(path), text
-
-
-def validation_problems(
-    exc: ValidationError, data: Any, lines: dict, prefix: tuple = ()
-) -> list[tuple[str, int | None, str]]:
-    problems: list[tuple[str, int | None, str]] = []
-    prev_loc: dict[int, tuple] = {}
-    for err in exc.errors():
-        path, text = format_loc(tuple(err["loc"]), data)
-        line = None
-        for n in range(len(path), -1, -1):
-            line = lines.get((*prefix, *path[:n]))
-            if line:
-                break
-        reason = err["msg"]
-        if err["type"] == "extra_forbidden":
-            reason = "unknown key"
-        elif err["type"] == "union_tag_invalid":
-            ctx = err.get("ctx", {})
-            reason = f"unknown driver {ctx.get('tag')!r} (known: {ctx.get('expected_tags')})"
-            if path and path[-1] != "driver":
-                text = f"{text}.driver"
-        elif reason.startswith("Value error, "):
-            reason = reason[len("Value error, ") :]
-        full = ".".join(str(p) for p in prefix)
-        if full and text:
-            text = f"{full}.{text}"
-        elif full:
-            text = full
-        same = next((i for i, p in enumerate(problems) if p[0] == text), None)
-        if same is not None and err["loc"] != prev_loc.get(same) and _is_union(err["loc"]):
-            # one union field, one message: "should be 'x', 'y' or 'z', or a valid tuple"
-            also = reason[:1].lower() + reason[1:]
-            problems[same] = (text, problems[same][1], f"{problems[same][2]}, or {also}")
-            continue
-        prev_loc[len(problems)] = err["loc"]
-        problems.append((text, line, reason))
-    return problems
-
-
-def _is_union(loc: tuple) -> bool:
-    return any(isinstance(p, str) and ("[" in p or p.startswith("literal")) for p in loc)
-
-
-def _validate(model: type[BaseModel], data: Any, path: Path, lines: dict) -> Any:
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ConfigError(str(path), [("", 1, "expected a mapping of keys at the top level")])
-    try:
-        return model.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(str(path), validation_problems(exc, data, lines)) from None
+# Reading and error naming live in orthod.settings_files (read_yaml,
+# validation_problems, format_loc stay importable from here).
 
 
 def load_analysis(path: str | Path) -> AnalysisConfig:
     p = Path(path)
     data, lines = read_yaml(p)
-    return _validate(AnalysisConfig, data, p, lines)
+    return validate_file(AnalysisConfig, data, p, lines)
 
 
 def load_bench(path: str | Path) -> BenchConfig:
     p = Path(path)
     data, lines = read_yaml(p)
-    return _validate(BenchConfig, data, p, lines)
+    return validate_file(BenchConfig, data, p, lines)
 
 
 class LoadedCampaign(BaseModel):
@@ -481,7 +362,7 @@ class LoadedCampaign(BaseModel):
 def load_campaign(path: str | Path) -> LoadedCampaign:
     p = Path(path)
     data, lines = read_yaml(p)
-    campaign = _validate(CampaignConfig, data, p, lines)
+    campaign = validate_file(CampaignConfig, data, p, lines)
     bench_path: Path | None = None
     if isinstance(campaign.bench, BenchConfig):
         bench = campaign.bench
@@ -515,7 +396,7 @@ def plan_problems_error(loaded: LoadedCampaign, problems: list[str], what: str) 
 
 def campaign_from_data(data: Any, source: str = "<request>") -> CampaignConfig:
     """Validate a campaign given as data (the daemon's submissions)."""
-    return _validate(CampaignConfig, data, Path(source), {})
+    return validate_file(CampaignConfig, data, Path(source), {})
 
 
 def resolved_campaign_dict(loaded: LoadedCampaign) -> dict:
