@@ -1,0 +1,376 @@
+"""The emulated GRBL 1.1 board without its link: steps, planner, states, resets, alarms.
+
+Written from GRBL 1.1's own documentation and sources (gnea/grbl):
+
+- **Status report** (report.c, ``report_realtime_status``):
+  ``<State|MPos:x,y,z|FS:speed,0[|Pn:…][|WCO:…][|Ov:…]>``, MPos to 3
+  decimals, or WPos = MPos − WCO when ``$10`` bit 0 is clear; ``WCO:`` in
+  the first report after a reset and then every 10 reports (30 while busy),
+  ``Ov:100,100,100`` in the report after a ``WCO:`` and then every 10 (20
+  busy); ``Pn:`` lists triggered limit inputs (a hard limit leaves its switch
+  pressed until homing). FS is the real-time speed (mm/min).
+- **Steps** (planner.c, ``plan_buffer_line``: ``lround(target·steps/mm)``):
+  every target is rounded to whole steps of ``$100``–``$102``; MPos is the
+  step count over steps/mm, so ``X21.35`` at 250 steps/mm ends at 21.352.
+- **Rate and acceleration** (planner.c, ``limit_value_by_axis_maximum``): F
+  is clamped so that no axis exceeds its ``$11x``; G0 runs at that limit;
+  acceleration along the move is limited by ``$12x`` the same way. Each
+  block is a trapezoid from rest to rest (:class:`~.motion.Move`).
+- **Feed hold** ``!`` (protocol.c, ``protocol_exec_rt_system``): in a cycle
+  the carriage decelerates at the block's acceleration (``Hold:1``), then
+  stands (``Hold:0``, "hold complete"); ``!`` while Idle is ``Hold:0`` at
+  once; ``~`` resumes only a complete hold; during a jog, a hold is a jog
+  cancel (decelerate, flush, Idle). Ignored in Alarm and during homing.
+- **Soft reset** 0x18 (motion_control.c, ``mc_reset``): stops the steppers
+  where they are. ``ALARM:3`` only when motion was running or still
+  decelerating (Run, Jog, Hold:1); ``ALARM:6`` during homing; a reset at
+  Hold:0 or Idle keeps the position and raises nothing. Then the banner
+  ``\\r\\nGrbl 1.1h ['$' for help]`` (report.c, ``report_init_message``),
+  the parser modes reset (gc_init), and, when in Alarm,
+  ``[MSG:'$H'|'$X' to unlock]`` (protocol.c, start of
+  ``protocol_main_loop``: an alarm survives a reset).
+- **Critical alarms** (protocol.c: ``ALARM:1`` hard limit, ``ALARM:2`` soft
+  limit): ``ALARM:N`` then ``[MSG:Reset to continue]``, then GRBL blocks in a
+  loop waiting for a reset: no ``?`` answered, no line executed (lines sent
+  meanwhile are flushed by the reset). A soft-limit alarm raised while
+  planning a line holds that line's ``ok`` back until the reset: the late
+  ``ok`` comes after the reset, before the banner.
+- **Power-up** (main.c ``HOMING_INIT_LOCK``): in Alarm when ``$22=1``.
+
+Positions: the model (:class:`~sim_backends.bench.BenchModel`) is the one
+physical truth; the board's machine coordinates are the model's stage
+coordinates (it powers up believing it is where the model's carriage is).
+When a block ends, or motion is stopped part-way, the carriage's new place
+is handed to :meth:`BenchModel.move`, so the rulers show where it went.
+Motion follows ``clock`` (model seconds; a ``ScaledWallClock`` of
+``sim.time_scale`` on a bench, a manual clock in tests): a move's progress
+and states are functions of that clock alone, so tests step time instead of
+sleeping.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from drivers.base import Clock
+from sim_backends.bench import BenchModel
+from sim_backends.steps import lround
+from sim_backends.wire.faults import GrblFaults
+from sim_backends.wire.gcode import Modal
+from sim_backends.wire.grbl.board import (
+    ALARM_ABORT_CYCLE,
+    ALARM_HOMING_RESET,
+    AXIS_LETTERS,
+    BANNER,
+    CRITICAL,
+    OVR_BUSY,
+    OVR_IDLE,
+    RESET_MSG,
+    UNLOCK_MSG,
+    WCO_BUSY,
+    WCO_IDLE,
+    BoardSettings,
+    eeprom,
+)
+from sim_backends.wire.grbl.motion import Move
+
+
+class GrblMachine:
+    """The board's state on the model's clock; :meth:`_deliver` is where its pushed lines go.
+
+    ``moves`` counts motion blocks started (the alarm fault's ``alarm_at_move``
+    is 1-based on it); ``resets`` the soft resets; ``sent`` every line pushed
+    to the client, in order. ``faults`` may be reassigned while running.
+    """
+
+    def __init__(
+        self,
+        model: BenchModel,
+        *,
+        settings: BoardSettings | None = None,
+        faults: GrblFaults | None = None,
+        clock: Clock | None = None,
+    ) -> None:
+        self.model = model
+        self.board = board = settings or BoardSettings()
+        self.faults = faults or GrblFaults()
+        self.clock = clock or model.clock
+        travel = np.array([model.travel[a] for a in ("x", "y", "z")], dtype=float)
+        lengths = board.max_travel_mm or tuple(float(hi - lo) for lo, hi in travel)
+        self.values = eeprom(board, lengths)
+        self.home_mm = np.array(model.cfg.stage.home_mm, dtype=float)
+        self.steps = self._to_steps(np.array(model.commanded, dtype=float))  # sys_position
+        self.wco = np.zeros(3)  # G92 offset (the only work offset kept)
+        self.moves = 0
+        self.resets = 0
+        self.sent: list[str] = []
+        self._lock = threading.RLock()
+        self._planner: list[Move] = []  # [0] is executing once started
+        self._alarm = board.homing_enabled  # locked until $H or $X (main.c HOMING_INIT_LOCK)
+        self._critical = False  # ALARM:1/2: nothing but a reset is acted on
+        self._held_ok = False  # the ok a soft-limit alarm held back, sent after the reset
+        self._idle_hold = False  # '!' while Idle: Hold:0 until '~' or reset
+        self._homing = False
+        self._pins = ""  # Pn: limit inputs triggered
+        self._generation = 0  # bumped by every reset: lines queued before it are flushed
+        self._report_wco = 0  # report.c refresh counters
+        self._report_ovr = 0
+        self._motion_thread: threading.Thread | None = None
+        self._motion_stop = threading.Event()
+        self.modal = Modal()
+
+    # -- settings -----------------------------------------------------------------
+    def _axis(self, base: int) -> np.ndarray:
+        return np.array([self.values[base + i] for i in range(3)], dtype=float)
+
+    def _to_steps(self, mm: np.ndarray) -> np.ndarray:
+        """Whole steps as planner.c takes them: lround, halves away from zero."""
+        return np.array([lround(v * s) for v, s in zip(mm, self._axis(100), strict=True)])
+
+    @property
+    def mpos(self) -> np.ndarray:
+        """Machine position from the step counters, mm."""
+        return self.steps / self._axis(100)
+
+    def soft_box(self) -> np.ndarray | None:
+        """(3, 2) [−$13x, 0] when ``$20=1``, else None."""
+        if not self.values[20]:
+            return None
+        return np.stack([-np.abs(self._axis(130)), np.zeros(3)], axis=1)
+
+    def _limited(self, per_axis: np.ndarray, delta: np.ndarray) -> float:
+        length = float(np.linalg.norm(delta))
+        if length <= 0:
+            return float(per_axis.min())
+        unit = np.abs(delta) / length
+        with np.errstate(divide="ignore"):
+            ratios = np.where(unit > 1e-12, per_axis / np.maximum(unit, 1e-300), np.inf)
+        return float(ratios.min())
+
+    # -- the motion thread ---------------------------------------------------------
+    def start_motion(self) -> None:
+        self._motion_stop.clear()
+        self._motion_thread = threading.Thread(
+            target=self._motion_loop, name="wire-grbl-motion", daemon=True
+        )
+        self._motion_thread.start()
+
+    def stop_motion(self) -> None:
+        self._motion_stop.set()
+        if self._motion_thread is not None:
+            self._motion_thread.join(5.0)
+            self._motion_thread = None
+
+    def _motion_loop(self) -> None:
+        # Completions only depend on the clock; this thread just makes them
+        # happen when nobody asks (so the rulers follow without a '?').
+        while not self._motion_stop.wait(0.002):
+            self.advance()
+
+    # -- output ------------------------------------------------------------------
+    def _push(self, *lines: str) -> None:
+        """Send lines to the connected client (GRBL ends lines with CR LF)."""
+        self.sent.extend(lines)
+        self._deliver(lines)
+
+    def _deliver(self, lines: tuple[str, ...]) -> None:
+        """Put pushed lines on the link; without one (this base) they are only recorded."""
+
+    # -- motion state ----------------------------------------------------------------
+    def advance(self) -> None:
+        """Bring the board up to ``clock.now()``: finish blocks, start the next, trip faults."""
+        with self._lock:
+            now = self.clock.now()
+            while self._planner:
+                blk = self._planner[0]
+                if blk.hold_at is not None:
+                    if blk.jog and blk.hold_complete(now):  # jog cancel: flush, Idle
+                        self._settle(blk.position(now))
+                        self._flush()
+                    return
+                end = blk.t0 + blk.duration
+                if blk.alarm_at is not None and now >= blk.t0 + blk.alarm_at:
+                    self._settle(blk.position(blk.t0 + blk.alarm_at))
+                    self._pins = AXIS_LETTERS[int(np.argmax(np.abs(blk.target - blk.start)))]
+                    self._raise_alarm(self.faults.alarm_code)
+                    return
+                if now < end:
+                    return
+                if blk.kind != "dwell":
+                    self._settle(blk.target)
+                if blk.kind == "move" and blk.length > 0:
+                    self._pins = ""  # moved off the switch
+                if blk.kind == "home":
+                    self._homing = False
+                    self._alarm = False
+                    self._pins = ""
+                self._planner.pop(0)
+                blk.done_event.set()
+                if self._planner:
+                    self._start(self._planner[0], end)
+
+    def _start(self, blk: Move, t0: float) -> None:
+        """Block ``blk`` begins at ``t0`` from where the carriage stands."""
+        blk.t0 = t0
+        if blk.kind == "move" and blk.length > 0:
+            self.moves += 1
+            if self.faults.alarm_at_move == self.moves:
+                blk.alarm_at = 0.5 * blk.duration  # a limit switch hit mid-travel
+        if self._idle_hold:
+            blk.hold_at = t0  # planned during a hold: waits, standing still
+
+    def _settle(self, where: np.ndarray) -> None:
+        """The carriage ends a block (or is stopped) at ``where``: whole steps, the model follows."""
+        steps = self._to_steps(np.asarray(where, dtype=float))
+        if not np.array_equal(steps, self.steps):
+            self.steps = steps
+            q = self.mpos
+            self.model.move((float(q[0]), float(q[1]), float(q[2])))
+
+    def _flush(self) -> None:
+        blocks, self._planner = self._planner, []
+        for blk in blocks:
+            blk.done_event.set()
+
+    def _raise_alarm(self, code: int, *, hold_ok: bool = False) -> None:
+        """Stop everything and report ``ALARM:code`` (limits are critical: reset needed)."""
+        self._flush()
+        self._alarm = True
+        self._homing = False
+        self._idle_hold = False
+        if code in CRITICAL:
+            self._critical = True
+            self._held_ok = hold_ok
+            self._push(f"ALARM:{code}", RESET_MSG)
+        else:
+            self._push(f"ALARM:{code}")
+
+    def _position_now(self) -> np.ndarray:
+        blk = self._planner[0] if self._planner else None
+        if blk is None or blk.kind == "dwell":
+            return self.mpos
+        q = blk.position(self.clock.now())
+        return self._to_steps(q) / self._axis(100)
+
+    def position_mm(self) -> np.ndarray:
+        """MPos now (whole steps), mm."""
+        with self._lock:
+            self.advance()
+            return self._position_now()
+
+    def state_name(self) -> str:
+        """Alarm, Home, Hold:1 (decelerating) / Hold:0 (stopped), Jog, Run or Idle."""
+        with self._lock:
+            self.advance()
+            if self._homing:
+                return "Home"
+            if self._alarm or self._critical:
+                return "Alarm"
+            blk = self._planner[0] if self._planner else None
+            if self._idle_hold and (blk is None or blk.hold_at is not None):
+                if blk is None or blk.hold_complete(self.clock.now()):
+                    return "Hold:0"
+                return "Hold:1"
+            if blk is not None and blk.hold_at is not None:
+                if blk.jog:
+                    return "Jog"
+                return "Hold:0" if blk.hold_complete(self.clock.now()) else "Hold:1"
+            if blk is not None:
+                return "Jog" if blk.jog else "Run"
+            return "Idle"
+
+    def status_report(self) -> str:
+        """``<State|MPos:…|FS:…[|Pn:…][|WCO:…][|Ov:…]>`` (report.c)."""
+        with self._lock:
+            state = self.state_name()
+            pos = self._position_now()
+            blk = self._planner[0] if self._planner else None
+            speed = blk.speed_now(self.clock.now()) * 60.0 if blk is not None else 0.0
+            busy = state not in ("Idle", "Alarm")
+            parts = [state]
+            if int(self.values[10]) & 1:
+                parts.append("MPos:" + ",".join(f"{v:.3f}" for v in pos))
+            else:
+                parts.append("WPos:" + ",".join(f"{v:.3f}" for v in pos - self.wco))
+            parts.append(f"FS:{speed:.0f},0")
+            if self._pins:
+                parts.append(f"Pn:{self._pins}")
+            if self._report_wco > 0:
+                self._report_wco -= 1
+            else:
+                self._report_wco = (WCO_BUSY if busy else WCO_IDLE) - 1
+                if self._report_ovr == 0:
+                    self._report_ovr = 1
+                parts.append("WCO:" + ",".join(f"{v:.3f}" for v in self.wco))
+            if self._report_ovr > 0:
+                self._report_ovr -= 1
+            else:
+                self._report_ovr = (OVR_BUSY if busy else OVR_IDLE) - 1
+                parts.append("Ov:100,100,100")
+        return "<" + "|".join(parts) + ">"
+
+    # -- real-time commands --------------------------------------------------------
+    def soft_reset(self) -> None:
+        """0x18 (mc_reset, then the main loop's re-initialisation)."""
+        with self._lock:
+            self.advance()
+            self.resets += 1
+            now = self.clock.now()
+            blk = self._planner[0] if self._planner else None
+            moving = blk is not None and blk.kind != "dwell"
+            in_motion = False
+            lines: list[str] = []
+            if blk is not None and moving:
+                in_motion = not (blk.hold_at is not None and blk.hold_complete(now))
+                self._settle(blk.position(now))  # the steppers stop where they are
+            if self._homing:
+                lines.append(f"ALARM:{ALARM_HOMING_RESET}")
+                self._alarm = True
+            elif in_motion:
+                lines.append(f"ALARM:{ALARM_ABORT_CYCLE}")
+                self._alarm = True
+            self._flush()
+            self._generation += 1
+            self._homing = self._idle_hold = False
+            if self._held_ok:  # the line that tripped the soft limit completes now
+                lines.append("ok")
+                self._held_ok = False
+            self._critical = False
+            self.modal = Modal()
+            self._report_wco = self._report_ovr = 0
+            lines += ["", BANNER]
+            if self._alarm:
+                lines.append(UNLOCK_MSG)
+        self._push(*lines)
+
+    def _feed_hold(self) -> None:
+        with self._lock:
+            self.advance()
+            if self._alarm or self._critical or self._homing:
+                return  # GRBL acts on no hold in these states
+            now = self.clock.now()
+            blk = self._planner[0] if self._planner else None
+            if blk is None:
+                self._idle_hold = True  # Idle: the hold is complete at once
+            elif blk.hold_at is None:
+                blk.hold_at = now
+                if not blk.jog:
+                    self._idle_hold = True
+
+    def _cycle_start(self) -> None:
+        with self._lock:
+            self.advance()
+            now = self.clock.now()
+            blk = self._planner[0] if self._planner else None
+            if blk is None:
+                self._idle_hold = False
+                return
+            if blk.hold_at is None or not blk.hold_complete(now):
+                return  # resume only a complete hold
+            here = blk.position(now)
+            rest = Move(here, blk.target, blk.v or 1e-9, blk.a, now, blk.kind, blk.jog)
+            rest.done_event = blk.done_event
+            self._planner[0] = rest
+            self._idle_hold = False
