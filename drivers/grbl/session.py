@@ -31,19 +31,8 @@ from typing import Any, TypeVar
 from drivers.base import Clock, Vec3
 from drivers.bus import Bus
 from drivers.errors import DeviceError, DeviceTimeout, StageAlarm, StageError
-from drivers.grbl.protocol import (
-    ALARM_CODES,
-    CRITICAL_ALARMS,
-    ERROR_CODES,
-    MOVING_STATES,
-    POSITION_LOST_ALARMS,
-    SOFT_RESET,
-    STATUS_QUERY,
-    GrblLine,
-    GrblStatus,
-    classify_line,
-    parse_status,
-)
+from drivers.grbl import protocol
+from drivers.grbl.protocol import GrblLine, GrblStatus, classify_line, parse_status
 from drivers.grbl.settings import GrblSettings
 
 #: how long to listen for a banner after opening before asking '?' (a board
@@ -63,15 +52,15 @@ class GrblSession:
         self,
         bus: Bus,
         *,
-        name: str = "stage",
-        clock: Clock | None = None,
-        banner_timeout_s: float = BANNER_BRIEF_S,
-        boot_wait_s: float = BOOT_WAIT_S,
-        on_event: EventHook | None = None,
+        name: str,
+        clock: Clock,
+        banner_timeout_s: float,
+        boot_wait_s: float,
+        on_event: EventHook | None,
     ) -> None:
         self.bus = bus
         self.name = name
-        self.clock = clock or Clock()
+        self.clock = clock
         self.banner_timeout_s = banner_timeout_s
         self.boot_wait_s = boot_wait_s
         self.on_event = on_event
@@ -128,14 +117,14 @@ class GrblSession:
             self._last_alarm = code
             self._ready = False
             self._locked = True
-            if code in CRITICAL_ALARMS:
+            if code in protocol.CRITICAL_ALARMS:
                 self._needs_reset = True
-            if code in POSITION_LOST_ALARMS and not self._position_lost:
+            if code in protocol.POSITION_LOST_ALARMS and not self._position_lost:
                 self._position_lost = True
                 self._event(
                     "position_lost",
                     alarm=code,
-                    reason=f"{text}: {ALARM_CODES.get(code, 'alarm')}",
+                    reason=f"{text}: {protocol.ALARM_CODES.get(code, 'alarm')}",
                 )
         elif line.kind == "message":
             self.messages.append(text)
@@ -164,7 +153,7 @@ class GrblSession:
         self._alarm = None
         err = StageAlarm(
             code,
-            f"{text} during {during}: {ALARM_CODES.get(code, 'unknown alarm')}. The stage is "
+            f"{text} during {during}: {protocol.ALARM_CODES.get(code, 'unknown alarm')}. The stage is "
             "locked; the next connect recovers (soft reset, then "
             + ("$H" if self._position_lost else "$X")
             + ")",
@@ -190,7 +179,9 @@ class GrblSession:
             while True:
                 if abort_on_stop and self._stop.is_set() and not reset_sent:
                     self.bus.write(
-                        SOFT_RESET, device=self.name, note=f"soft reset: stop during {command}"
+                        protocol.SOFT_RESET,
+                        device=self.name,
+                        note=f"soft reset: stop during {command}",
                     )
                     reset_sent = True
                 left = deadline - self.clock.now()
@@ -209,7 +200,7 @@ class GrblSession:
                     code = line.code if line.code is not None else 0
                     raise self._error(
                         StageError,
-                        f"GRBL rejected it with {line.text}: {ERROR_CODES.get(code, 'unknown error')}",
+                        f"GRBL rejected it with {line.text}: {protocol.ERROR_CODES.get(code, 'unknown error')}",
                         request=repr(command),
                     )
                 if line.kind == "alarm":
@@ -229,7 +220,7 @@ class GrblSession:
         An ``ALARM:N`` arriving meanwhile raises it at once (``raise_alarm``).
         """
         with self.bus.transaction():
-            self.bus.write(STATUS_QUERY, device=self.name)
+            self.bus.write(protocol.STATUS_QUERY, device=self.name)
             deadline = self.clock.now() + timeout_s
             while True:
                 line = self._next_line(deadline - self.clock.now())
@@ -279,7 +270,7 @@ class GrblSession:
 
     def _soft_reset(self, why: str) -> None:
         """0x18, then the banner (which also swallows any late ``ok``)."""
-        self.bus.write(SOFT_RESET, device=self.name, note=f"soft reset: {why}")
+        self.bus.write(protocol.SOFT_RESET, device=self.name, note=f"soft reset: {why}")
         self._ready = False
         if not self._wait_banner(max(1.0, self.bus.timeout_s)):
             raise self._error(
@@ -329,7 +320,7 @@ class GrblSession:
         self._session = self.bus.opens
         if status.state == "Alarm":
             self._locked = True
-        if status.state not in MOVING_STATES:
+        if status.state not in protocol.MOVING_STATES:
             self._read_settings()
         return status
 

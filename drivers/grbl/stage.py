@@ -59,7 +59,7 @@ class GrblStage(GrblSession, Stage):
         super().__init__(
             bus,
             name=name,
-            clock=clock,
+            clock=clock or Clock(),
             banner_timeout_s=banner_timeout_s,
             boot_wait_s=boot_wait_s,
             on_event=on_event,

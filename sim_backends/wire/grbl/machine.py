@@ -86,17 +86,12 @@ class GrblMachine:
     """
 
     def __init__(
-        self,
-        model: BenchModel,
-        *,
-        settings: BoardSettings | None = None,
-        faults: GrblFaults | None = None,
-        clock: Clock | None = None,
+        self, model: BenchModel, board: BoardSettings, faults: GrblFaults, clock: Clock
     ) -> None:
         self.model = model
-        self.board = board = settings or BoardSettings()
-        self.faults = faults or GrblFaults()
-        self.clock = clock or model.clock
+        self.board = board
+        self.faults = faults
+        self.clock = clock
         travel = np.array([model.travel[a] for a in ("x", "y", "z")], dtype=float)
         lengths = board.max_travel_mm or tuple(float(hi - lo) for lo, hi in travel)
         self.values = eeprom(board, lengths)
