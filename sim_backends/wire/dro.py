@@ -16,6 +16,7 @@ from drivers.base import AXES
 from sim_backends.bench import BenchModel
 from sim_backends.wire.faults import STREAM_DRO, FaultDice, LinkFaults
 from sim_backends.wire.lines import SocketLine
+from sim_backends.wire.loopback import LOOPBACK
 
 
 def decimals_for(resolution_mm: float) -> int:
@@ -44,7 +45,7 @@ class DroEmulator(SocketLine):
         decimals: int | None = None,
         faults: LinkFaults | None = None,
         seed: int = 0,
-        host: str = "127.0.0.1",
+        host: str = LOOPBACK,
         port: int = 0,
     ) -> None:
         super().__init__(host=host, port=port)

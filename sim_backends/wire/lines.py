@@ -13,22 +13,23 @@ from __future__ import annotations
 import contextlib
 import socket
 import threading
-from abc import ABC, abstractmethod
+from abc import abstractmethod
+from typing import Self
+
+from sim_backends.wire.loopback import LOOPBACK, LoopbackServer
 
 #: how often a blocked accept or recv looks at the stop flag, s
 POLL_S = 0.05
 _QUICKACK: int | None = getattr(socket, "TCP_QUICKACK", None)  # Linux only
 
 
-class SocketLine(ABC):
+class SocketLine(LoopbackServer):
     """A loopback TCP listener serving one connection at a time."""
 
     name = "line"
 
-    def __init__(self, *, host: str = "127.0.0.1", port: int = 0) -> None:
-        self.host = host
-        self.requested_port = port
-        self.port = 0
+    def __init__(self, *, host: str = LOOPBACK, port: int = 0) -> None:
+        super().__init__(host=host, port=port)
         self.connections = 0  # clients accepted so far
         self._listener: socket.socket | None = None
         self._client: socket.socket | None = None
@@ -37,15 +38,11 @@ class SocketLine(ABC):
         self._send_lock = threading.Lock()
 
     @property
-    def url(self) -> str:
-        return f"socket://{self.host}:{self.port}"
-
-    @property
     def stopping(self) -> bool:
         return self._stop.is_set()
 
     # -- life cycle --------------------------------------------------------------
-    def start(self) -> SocketLine:
+    def start(self) -> Self:
         """Bind and listen now (so the port is known and connectable), serve in a thread."""
         if self._thread is not None:
             return self
@@ -85,16 +82,10 @@ class SocketLine(ABC):
             self._listener = None
         self.on_stop()
 
-    def __enter__(self) -> SocketLine:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-    def on_start(self) -> None:  # noqa: B027 - optional hook
+    def on_start(self) -> None:
         """Called once listening (e.g. to start a motion thread)."""
 
-    def on_stop(self) -> None:  # noqa: B027 - optional hook
+    def on_stop(self) -> None:
         """Called after the serving thread has ended."""
 
     # -- serving -----------------------------------------------------------------

@@ -35,9 +35,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import threading
+from abc import ABC, abstractmethod
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, Self
 
 from pymodbus.constants import ExcCodes
 from pymodbus.framer import FramerType
@@ -55,6 +56,7 @@ from sim_backends.wire.faults import (
     FaultDice,
     ModbusFaults,
 )
+from sim_backends.wire.loopback import LOOPBACK, LoopbackServer
 
 N_AI_CHANNELS = 8
 
@@ -88,80 +90,24 @@ def count_words(count: int, word_order: str) -> tuple[int, int]:
     return (low, high) if word_order == "little" else (high, low)
 
 
-class _Slave:
-    """One Modbus slave on the line: its registers, its faults, its dice."""
+@dataclass(eq=False)
+class _Slave(ABC):
+    """One Modbus slave on the line: its registers, its faults, its dice.
 
-    def __init__(self, name: str, device_id: int, faults: ModbusFaults, dice: FaultDice) -> None:
-        self.name = name
-        self.device_id = device_id
-        self.faults = faults
-        self.dice = dice
+    Its ``n_registers`` registers are filled from the model as each read is
+    served (:meth:`fill`). Writes are refused (the modules' configuration
+    registers are not simulated), and the busy fault answers exception 6
+    before anything is read.
+    """
+
+    name: str
+    device_id: int
+    n_registers: int
+    faults: ModbusFaults
+    dice: FaultDice
 
     def sim_device(self) -> SimDevice:
         """The pymodbus device serving this slave's registers."""
-        raise NotImplementedError
-
-
-class _AnalogInputSlave(_Slave):
-    def __init__(
-        self, model: BenchModel, spec: AnalogInputModule, faults: AnalogInputFaults, seed: int
-    ) -> None:
-        super().__init__("sensors", spec.device_id, faults, FaultDice(seed, STREAM_SENSORS))
-        self.faults: AnalogInputFaults = faults
-        self.model = model
-        self.spec = spec
-        self.reads = 0  # module reads that reached the ADC (for out_of_range after N)
-        self._zero = volts_to_raw(0.0, spec.encoding, spec.input_range_v)
-        self._alarm = volts_to_raw(ALARM_V, spec.encoding, spec.input_range_v)
-
-    def sim_device(self) -> SimDevice:
-        return SimDevice(
-            self.device_id,
-            simdata=[SimData(0, count=N_AI_CHANNELS, values=0, datatype=DataType.REGISTERS)],
-            action=self.action,
-        )
-
-    async def action(
-        self,
-        function_code: int,
-        start_address: int,
-        address: int,
-        count: int,
-        registers: list[int],
-        set_values: list[int] | list[bool] | None,
-    ) -> ExcCodes | None:
-        """Fill the channel registers from the model as the request is served."""
-        if set_values is not None:
-            # The module's configuration registers are not simulated.
-            return ExcCodes.ILLEGAL_ADDRESS
-        if self.dice.roll(self.faults.busy_probability):
-            return ExcCodes.DEVICE_BUSY
-        raws = self.model.read_raw()  # the module's last conversion of all channels
-        reads_before = self.reads
-        self.reads += 1
-        alarm_after = self.faults.out_of_range
-        for ch in range(N_AI_CHANNELS):
-            registers[ch - start_address] = self._zero
-        for name, raw in zip(SENSOR_NAMES, raws, strict=True):
-            channel = self.spec.channels.get(name)
-            if channel is None:
-                continue
-            after = alarm_after.get(name)
-            code = self._alarm if after is not None and reads_before >= after else raw
-            registers[channel - start_address] = code
-        return None
-
-
-class _CounterSlave(_Slave):
-    def __init__(
-        self, model: BenchModel, spec: CounterModule, faults: ModbusFaults, seed: int
-    ) -> None:
-        super().__init__("encoders", spec.device_id, faults, FaultDice(seed, STREAM_ENCODERS))
-        self.model = model
-        self.spec = spec
-        self.n_registers = max(spec.registers.values()) + 2
-
-    def sim_device(self) -> SimDevice:
         return SimDevice(
             self.device_id,
             simdata=[SimData(0, count=self.n_registers, values=0, datatype=DataType.REGISTERS)],
@@ -177,11 +123,64 @@ class _CounterSlave(_Slave):
         registers: list[int],
         set_values: list[int] | list[bool] | None,
     ) -> ExcCodes | None:
-        """Latch the three counters from the rulers of the model."""
+        """pymodbus's hook as a request is served: refuse writes, roll busy, then :meth:`fill`."""
         if set_values is not None:
+            # The module's configuration registers are not simulated.
             return ExcCodes.ILLEGAL_ADDRESS
         if self.dice.roll(self.faults.busy_probability):
             return ExcCodes.DEVICE_BUSY
+        self.fill(start_address, registers)
+        return None
+
+    @abstractmethod
+    def fill(self, start_address: int, registers: list[int]) -> None:
+        """Put the module's values into ``registers`` (the first at ``start_address``)."""
+
+
+class _AnalogInputSlave(_Slave):
+    def __init__(
+        self, model: BenchModel, spec: AnalogInputModule, faults: AnalogInputFaults, seed: int
+    ) -> None:
+        super().__init__(
+            "sensors", spec.device_id, N_AI_CHANNELS, faults, FaultDice(seed, STREAM_SENSORS)
+        )
+        self.faults: AnalogInputFaults = faults
+        self.model = model
+        self.spec = spec
+        self.reads = 0  # module reads that reached the ADC (for out_of_range after N)
+        self._zero = volts_to_raw(0.0, spec.encoding, spec.input_range_v)
+        self._alarm = volts_to_raw(ALARM_V, spec.encoding, spec.input_range_v)
+
+    def fill(self, start_address: int, registers: list[int]) -> None:
+        """The channel registers, from the model's last conversion."""
+        raws = self.model.read_raw()  # the module's last conversion of all channels
+        reads_before = self.reads
+        self.reads += 1
+        alarm_after = self.faults.out_of_range
+        for ch in range(N_AI_CHANNELS):
+            registers[ch - start_address] = self._zero
+        for name, raw in zip(SENSOR_NAMES, raws, strict=True):
+            channel = self.spec.channels.get(name)
+            if channel is None:
+                continue
+            after = alarm_after.get(name)
+            code = self._alarm if after is not None and reads_before >= after else raw
+            registers[channel - start_address] = code
+
+
+class _CounterSlave(_Slave):
+    def __init__(
+        self, model: BenchModel, spec: CounterModule, faults: ModbusFaults, seed: int
+    ) -> None:
+        n_registers = max(spec.registers.values()) + 2
+        super().__init__(
+            "encoders", spec.device_id, n_registers, faults, FaultDice(seed, STREAM_ENCODERS)
+        )
+        self.model = model
+        self.spec = spec
+
+    def fill(self, start_address: int, registers: list[int]) -> None:
+        """Latch the three counters from the rulers of the model."""
         mm = self.model.read_encoders_mm()
         for axis, value in zip(AXES, mm, strict=True):
             first = self.spec.registers.get(axis)
@@ -191,7 +190,6 @@ class _CounterSlave(_Slave):
             w0, w1 = count_words(count_, self.spec.word_order)
             registers[first - start_address] = w0
             registers[first + 1 - start_address] = w1
-        return None
 
 
 class _FaultyRequestHandler(ServerRequestHandler):
@@ -250,7 +248,7 @@ class _LineTcpServer(ModbusTcpServer):
         return _FaultyRequestHandler(self, self.trace_packet, self.trace_pdu, self.trace_connect)
 
 
-class ModbusLineServer:
+class ModbusLineServer(LoopbackServer):
     """An RS-485 line with an analog-input module and/or a counter module.
 
     Usage::
@@ -271,17 +269,15 @@ class ModbusLineServer:
         sensor_faults: AnalogInputFaults | None = None,
         encoder_faults: ModbusFaults | None = None,
         seed: int = 0,
-        host: str = "127.0.0.1",
+        host: str = LOOPBACK,
         port: int = 0,
     ) -> None:
         if analog is None and counter is None:
             raise ValueError("a line needs at least one module")
         if analog is not None and counter is not None and analog.device_id == counter.device_id:
             raise ValueError(f"both modules at device id {analog.device_id}")
+        super().__init__(host=host, port=port)
         self.model = model
-        self.host = host
-        self.requested_port = port
-        self.port = 0
         self.slaves: dict[int, _Slave] = {}
         self.analog: _AnalogInputSlave | None = None
         self.counter: _CounterSlave | None = None
@@ -330,12 +326,8 @@ class ModbusLineServer:
         slave = self.slaves.get(getattr(pdu, "dev_id", -1))
         return slave.name if slave else "?"
 
-    @property
-    def url(self) -> str:
-        return f"socket://{self.host}:{self.port}"
-
     # -- life cycle --------------------------------------------------------------
-    def start(self, timeout_s: float = 5.0) -> ModbusLineServer:
+    def start(self, timeout_s: float = 5.0) -> Self:
         """Listen (in a background thread); returns once the port accepts connections."""
         if self._thread is not None:
             return self
@@ -386,9 +378,3 @@ class ModbusLineServer:
                 )
         thread.join(timeout_s)
         self._ready.clear()
-
-    def __enter__(self) -> ModbusLineServer:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()

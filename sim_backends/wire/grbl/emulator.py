@@ -71,6 +71,7 @@ from sim_backends.wire.grbl.board import (
 from sim_backends.wire.grbl.machine import GrblMachine
 from sim_backends.wire.grbl.motion import Move
 from sim_backends.wire.lines import SocketLine
+from sim_backends.wire.loopback import LOOPBACK
 
 
 class GrblEmulator(GrblMachine, SocketLine):
@@ -93,11 +94,13 @@ class GrblEmulator(GrblMachine, SocketLine):
         faults: GrblFaults | None = None,
         clock: Clock | None = None,
         seed: int = 0,
-        host: str = "127.0.0.1",
+        host: str = LOOPBACK,
         port: int = 0,
     ) -> None:
         SocketLine.__init__(self, host=host, port=port)
-        GrblMachine.__init__(self, model, settings=settings, faults=faults, clock=clock)
+        GrblMachine.__init__(
+            self, model, settings or BoardSettings(), faults or GrblFaults(), clock or model.clock
+        )
         self.dice = FaultDice(seed, STREAM_GRBL)
         self.lines = 0
         #: every real-time byte but '?' received, with the state it found (for tests)
