@@ -14,15 +14,16 @@ where it comes from (the board itself, its motion and states:
 - **Lines**: one ``ok`` or ``error:N`` per line (interface.md); ``ok`` to a
   motion line once planned (15-block planner), not when it ends; ``G4`` is
   a buffer sync (ok after the motion before it and the dwell). CR and LF
-  each end a line. The G-code subset and its errors: :mod:`..gcode`.
+  each end a line. The G-code subset and its errors:
+  :mod:`sim_backends.wire.gcode`.
 - **Real-time bytes** act at once, even mid-line (commands.md): ``?``,
   ``!``, ``~``, 0x18, 0x85.
 - **Soft limits** (limits.c ``limits_soft_check``, system.c
   ``system_check_travel_limits``): with ``$20=1`` the machine space is
   [−``$13x``, 0] per axis (GRBL stores max travel negative); a G-code target
   outside it is ``ALARM:2`` (GRBL feed-holds first if moving, so the position
-  is kept; here the carriage stops where it stands); a jog target outside it is ``error:15``. ``$20=1`` needs ``$22=1``
-  (``error:10``).
+  is kept; here the carriage stops where it stands); a jog target outside it
+  is ``error:15``. ``$20=1`` needs ``$22=1`` (``error:10``).
 - **Homing** ``$H`` (system.c, limits.c ``limits_go_home``): only Idle or
   Alarm (``error:8`` otherwise), ``error:5`` with ``$22=0``; state ``Home``;
   ok when done. The switches are at machine 0 (positive homing direction,

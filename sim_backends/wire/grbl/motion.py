@@ -1,9 +1,9 @@
 """One planner block of the emulated GRBL: a trapezoidal speed profile, and a feed hold on it.
 
-From gnea/grbl planner.c and stepper.c, simplified: each block runs from
-rest to rest (no junction speed: conservative) at the acceleration along the
-move (``$12x`` limited per axis, as ``limit_value_by_axis_maximum`` does)
-up to its rate, or as a triangle when too short to reach it. A feed hold
+From gnea/grbl planner.c, simplified: each block runs from rest to rest (no
+junction speed: conservative) at the acceleration along the move (``$12x``
+limited per axis, as ``limit_value_by_axis_maximum`` does) up to its rate,
+or as a triangle when too short to reach it. A feed hold
 (protocol.c, ``protocol_exec_rt_system``) decelerates at the block's
 acceleration from the speed it had, and is complete (``Hold:0``) once
 stopped. Distances in mm along the move, times in model seconds.
