@@ -6,6 +6,7 @@ sim:
   seed: 20261212
   time_scale: 0                 # 0: virtual clock (no sleeping); 1: real time
   stage:
+    home_mm: [25, 25, 25]     # where the stage powers up; the sensors read mid-range here
     # A deliberately non-orthogonal stage, so that the demo has something to find.
     angles_deg: {xy: 89.85, xz: 90.12, yz: 89.93}
     travel_mm: {x: [0, 50], y: [0, 50], z: [0, 50]}

@@ -322,7 +322,8 @@ def test_public_read_opens_reads_but_not_mutating_calls(workdir, serve):
 
 # -- readings and moves -----------------------------------------------------------
 def test_readings_have_the_devices_read_shape(workdir, serve):
-    d = serve(workdir / "bench-sim.yaml")
+    # no settling vibration: a read straight after the move sees only the 10 µm noise
+    d = serve(sim_bench(workdir, **{"stage.settle_s": 0}))
     c = client(d)
     r = c.post("/v1/stage/move", json={"to_mm": [25, 25, 25]})
     assert r.status_code == 200 and r.json()["in_position"]
@@ -330,7 +331,7 @@ def test_readings_have_the_devices_read_shape(workdir, serve):
     assert set(doc) == {"sensors", "encoders", "stage"}
     assert set(doc["sensors"]) == {"a", "b", "c"}
     # at the block's zero position every sensor reads mid-range (0 ± noise)
-    assert all(abs(v) < 0.05 for v in doc["sensors"].values())
+    assert all(abs(v) < 0.05 for v in doc["sensors"].values()), doc
     # in position: within the 1 µm tolerance, exactly 1 µm included (decimal rulers)
     assert doc["encoders"] == pytest.approx({"x": 25, "y": 25, "z": 25}, abs=0.001 + 1e-9)
     assert doc["stage"] == pytest.approx({"x": 25, "y": 25, "z": 25}, abs=0.005)

@@ -16,7 +16,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _bench(backlash_mm: float, scatter_mm: float):
     sim = yaml.safe_load((ROOT / "configs" / "bench-sim.yaml").read_text())["sim"]
-    sim["stage"].update(backlash_mm=backlash_mm, positioning_sd_mm=scatter_mm)
+    # home at the origin: the first move to [25, 25, 25] is a + move on every axis
+    sim["stage"].update(backlash_mm=backlash_mm, positioning_sd_mm=scatter_mm, home_mm=[0, 0, 0])
     return build_sim_bench("t", SimConfig.model_validate(sim))
 
 

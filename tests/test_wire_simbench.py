@@ -104,18 +104,20 @@ def test_simbench_writes_a_bench_of_real_drivers_and_stops_on_sigterm(simbench) 
     assert all(u.startswith("socket://127.0.0.1:") for u in urls.values())
     assert not list(out.parent.glob(".*.tmp"))  # atomic write left no temp file
 
-    # At power-up the stage is at home, far from the gauge block: sensors out of range.
+    # At power-up the stage is at home, [25, 25, 25] in the shipped bench: there the
+    # sensors read mid-range (zero_at_mm; 10 µm noise, small tilts) out of the box.
+    r = orthod("devices", "read", str(out), "--json", cwd=out.parent)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["encoders"] == {"x": 25.0, "y": 25.0, "z": 25.0}
+    assert all(abs(v) < 0.1 for v in doc["sensors"].values()), doc
+    # Far from the gauge block every sensor is out of range: exit 1, readings null.
+    r = orthod("devices", "move", str(out), "--to", "10,10,10", "--json", cwd=out.parent)
     r = orthod("devices", "read", str(out), "--json", cwd=out.parent)
     assert r.returncode == 1
     doc = json.loads(r.stdout)
     assert doc["sensors"] == {"a": None, "b": None, "c": None}
-    assert doc["encoders"] == {"x": 0.0, "y": 0.0, "z": 0.0}
-    r = orthod("devices", "move", str(out), "--to", "25,25,25", "--json", cwd=out.parent)
-    assert r.returncode == 0, r.stderr
-    doc = json.loads(r.stdout)
-    assert doc["encoders"] == pytest.approx({"x": 25.0, "y": 25.0, "z": 25.0}, abs=0.005)
-    # zero_at_mm is [25, 25, 25]: every sensor near mid-range (10 µm noise, small tilts)
-    assert all(abs(v) < 0.1 for v in doc["sensors"].values()), doc
+    assert doc["encoders"] == pytest.approx({"x": 10.0, "y": 10.0, "z": 10.0}, abs=0.005)
 
     code, stdout, stderr = stop(proc)
     assert code == 0, stderr
