@@ -165,6 +165,40 @@ def distances_to_segments(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> n
     return np.linalg.norm(points[:, None, :] - closest, axis=-1)
 
 
+def distance_to_polyline(
+    points: np.ndarray, a: np.ndarray, b: np.ndarray, within: float
+) -> np.ndarray:
+    """(N,) distance from each point to the nearest of the segments a→b, exact
+    where it is at most ``within`` (else ``inf``).
+
+    The same numbers as ``distances_to_segments(...).min(axis=1)`` without its
+    (N, S) arrays (gigabytes for a dense path): the segments are cut into pieces
+    no longer than ``piece`` (their union is the same path), and a piece within
+    ``within`` of a point has its start within ``within + piece`` of it, so a
+    k-d tree of the starts gives every (point, piece) pair that can matter."""
+    from scipy.spatial import cKDTree
+
+    piece = 0.01
+    cuts = np.maximum(np.ceil(np.linalg.norm(b - a, axis=1) / piece), 1).astype(int)
+    seg = np.repeat(np.arange(len(a)), cuts)
+    first = np.repeat(np.cumsum(cuts) - cuts, cuts)
+    k = np.arange(len(seg)) - first
+    step = (b - a)[seg] / cuts[seg, None]
+    starts = a[seg] + k[:, None] * step
+    pairs = cKDTree(points).sparse_distance_matrix(
+        cKDTree(starts), within + piece, output_type="ndarray"
+    )
+    i, j = pairs["i"], pairs["j"]
+    ends = starts[j] + step[j]
+    ab, ap = ends - starts[j], points[i] - starts[j]
+    t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-300), 0, 1)
+    dist = np.linalg.norm(points[i] - (starts[j] + t[:, None] * ab), axis=1)
+    out = np.full(len(points), np.inf)
+    np.minimum.at(out, i, dist)
+    out[out > within] = np.inf
+    return out
+
+
 # -- tests ------------------------------------------------------------------------
 @pytest.fixture
 def run(tmp_path: Path) -> Path:
@@ -202,11 +236,11 @@ def test_through_m_the_tool_follows_the_programmed_path_within_tolerance(
     shift = np.zeros(3) if origin is None else (m - np.eye(3)) @ np.array(origin)
     pts = pts + shift
     # every programmed point is within TOL of the true tool path …
-    to_output = distances_to_segments(pts, a, b).min(axis=1)
+    to_output = distance_to_polyline(pts, a, b, within=4 * TOL)
     assert to_output.max() <= TOL, to_output.max()
     # … and every point the tool passes is within TOL of the programmed path
     dense = np.array([p for s in segs for p in np.linspace(s[0], s[1], 8)])
-    to_program = distances_to_segments(dense, pts[:-1], pts[1:]).min(axis=1)
+    to_program = distance_to_polyline(dense, pts[:-1], pts[1:], within=4 * TOL)
     assert to_program.max() <= TOL, to_program.max()
     # the chords are no finer than they need to be (not one point per µm)
     assert len(segs) < 2000
