@@ -31,6 +31,7 @@ from typing import Any
 
 import pytest
 import yaml
+from benchfiles import SHIPPED_SIM_BENCH, sim_bench
 from serve_process import ServeProcess
 
 from orthod.daemon.client import DaemonClient
@@ -154,17 +155,8 @@ class Daemon:
 
 def sim_bench_file(path: Path, **changes: Any) -> Path:
     """configs/bench-sim.yaml with the stage at home mid-range and ``sim.`` keys changed."""
-    data = yaml.safe_load((ROOT / "configs" / "bench-sim.yaml").read_text())
-    data["sim"]["stage"]["home_mm"] = [25.0, 25.0, 25.0]
-    data["sim"]["time_scale"] = 0
-    for dotted, value in changes.items():
-        node = data["sim"]
-        *parents, leaf = dotted.split(".")
-        for p in parents:
-            node = node.setdefault(p, {})
-        node[leaf] = value
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
+    changes = {"stage.home_mm": [25.0, 25.0, 25.0], "time_scale": 0, **changes}
+    return sim_bench(path.parent, path.name, source=SHIPPED_SIM_BENCH, **changes)
 
 
 @pytest.fixture

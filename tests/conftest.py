@@ -4,13 +4,18 @@ from __future__ import annotations
 
 import shutil
 import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import pytest
 import yaml
 
 # the real-browser fixtures (Debian's chromium + Playwright): browser_page, orthod_serve, orthod_page
 from browser import _playwright, browser_page, orthod_page, orthod_serve  # noqa: F401
+
+if TYPE_CHECKING:
+    from orthod.daemon.server import RunningDaemon
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
@@ -50,3 +55,27 @@ PYTHON = sys.executable
 def _own_runtime_dir(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch):
     """Bench locks (orthod.locks) of each test in its own runtime directory."""
     monkeypatch.setenv("ORTHOD_RUNTIME_DIR", str(tmp_path_factory.mktemp("runtime")))
+
+
+@pytest.fixture
+def serve(workdir: Path) -> Iterator[Callable[..., RunningDaemon]]:
+    """Start daemons in this process on loopback (stopped at the end):
+    ``serve(bench="bench-sim.yaml", runs="d-runs", **ServeOptions fields)``; a
+    relative bench or runs path is in the workdir."""
+    from orthod.daemon.server import RunningDaemon, ServeOptions
+
+    started: list[RunningDaemon] = []
+
+    def start(
+        bench: Path | str = "bench-sim.yaml", *, runs: str = "d-runs", **options: Any
+    ) -> RunningDaemon:
+        options.setdefault("log_level", "warning")
+        d = RunningDaemon(
+            ServeOptions(bench_file=workdir / bench, port=0, runs_dir=workdir / runs, **options)
+        )
+        started.append(d)
+        return d
+
+    yield start
+    for d in started:
+        d.stop()

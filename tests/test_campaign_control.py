@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from benchfiles import sim_bench
 
 from orthod.config import load_campaign
 from orthod.errors import UserInputError
@@ -29,15 +30,8 @@ def _campaign(workdir: Path, **changes) -> Path:
     return path
 
 
-def _bench(workdir: Path, **sim_changes) -> None:
-    data = yaml.safe_load((workdir / "bench-sim.yaml").read_text())
-    for dotted, value in sim_changes.items():
-        node = data["sim"]
-        *parents, leaf = dotted.split(".")
-        for p in parents:
-            node = node.setdefault(p, {})
-        node[leaf] = value
-    (workdir / "bench-sim.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+def _bench(workdir: Path, **sim_changes: object) -> None:
+    sim_bench(workdir, "bench-sim.yaml", **sim_changes)
 
 
 def _trajs(workdir: Path) -> list[dict]:

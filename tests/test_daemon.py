@@ -10,17 +10,18 @@ import json
 import math
 import socket
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 import yaml
+from benchfiles import sim_bench
 from serve_process import wait_until
 from spec_examples import MINIMAL_SIM_BENCH, SPEC_CAMPAIGN
 
-from orthod.daemon.server import RunningDaemon, ServeOptions
+from orthod.daemon.server import RunningDaemon
 from orthod.store import read_events, read_samples
 from sim_backends.bench import axes_from_angles
 
@@ -29,18 +30,6 @@ FINAL = ("completed", "failed", "aborted")
 
 
 # -- helpers -------------------------------------------------------------------
-def sim_bench(workdir: Path, name: str = "bench-test.yaml", **changes: object) -> Path:
-    """A copy of bench-sim.yaml with ``sim.`` keys changed (dotted paths)."""
-    data = yaml.safe_load((workdir / "bench-sim.yaml").read_text())
-    for dotted, value in changes.items():
-        node = data["sim"]
-        *parents, leaf = dotted.split(".")
-        for p in parents:
-            node = node.setdefault(p, {})
-        node[leaf] = value
-    path = workdir / name
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
 
 
 def demo(workdir: Path, points: int | None = None, **changes: object) -> bytes:
@@ -85,32 +74,6 @@ def sse(c: httpx.Client, path: str, **kw: object) -> Iterator[tuple[str, dict]]:
                 kind = line[6:].strip()
             elif line.startswith("data:"):
                 data += line[5:].strip()
-
-
-@pytest.fixture
-def serve(workdir: Path) -> Iterator[Callable[..., RunningDaemon]]:
-    """Start daemons (stopped at the end): serve(bench, token=, public_read=, runs=)."""
-    started: list[RunningDaemon] = []
-
-    def start(
-        bench: Path, *, token: str | None = None, public_read: bool = False, runs: str = "d-runs"
-    ) -> RunningDaemon:
-        d = RunningDaemon(
-            ServeOptions(
-                bench_file=bench,
-                port=0,
-                token=token,
-                public_read=public_read,
-                runs_dir=workdir / runs,
-                log_level="warning",
-            )
-        )
-        started.append(d)
-        return d
-
-    yield start
-    for d in started:
-        d.stop()
 
 
 def client(d: RunningDaemon, token: str | None = None) -> httpx.Client:

@@ -8,46 +8,20 @@ import sys
 from pathlib import Path
 
 import httpx
-import pytest
 import yaml
+from benchfiles import sim_bench
 from serve_process import free_port, wait_until
 
-from orthod.daemon.server import RunningDaemon, ServeOptions
+
+def _slow_bench(workdir: Path) -> Path:
+    return sim_bench(
+        workdir, "bench-slow.yaml", time_scale=0.5, **{"stage.home_mm": [21.0, 25.0, 25.0]}
+    )
 
 
-@pytest.fixture
-def daemon(workdir: Path):
-    started: list[RunningDaemon] = []
-
-    def start(bench: str = "bench-sim.yaml", token: str | None = None) -> RunningDaemon:
-        d = RunningDaemon(
-            ServeOptions(
-                bench_file=workdir / bench,
-                port=0,
-                token=token,
-                runs_dir=workdir / "d-runs",
-                log_level="warning",
-            )
-        )
-        started.append(d)
-        return d
-
-    yield start
-    for d in started:
-        d.stop()
-
-
-def _slow_bench(workdir: Path) -> str:
-    data = yaml.safe_load((workdir / "bench-sim.yaml").read_text())
-    data["sim"]["time_scale"] = 0.5
-    data["sim"]["stage"]["home_mm"] = [21.0, 25.0, 25.0]
-    (workdir / "bench-slow.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
-    return "bench-slow.yaml"
-
-
-def test_submit_wait_prints_the_run_and_its_summary_and_exits_0(workdir, cli, daemon, monkeypatch):
+def test_submit_wait_prints_the_run_and_its_summary_and_exits_0(workdir, cli, serve, monkeypatch):
     monkeypatch.delenv("ORTHOD_TOKEN", raising=False)
-    d = daemon()
+    d = serve()
     code, out, err = cli("submit", "campaign-demo.yaml", "--server", d.url, "--wait")
     assert code == 0, err
     lines = out.splitlines()
@@ -69,8 +43,8 @@ def test_submit_wait_prints_the_run_and_its_summary_and_exits_0(workdir, cli, da
     assert code == 0 and len(out.split()) == 1
 
 
-def test_abort_from_the_cli_ends_a_waiting_submit_with_130(workdir, cli, daemon):
-    d = daemon(_slow_bench(workdir))
+def test_abort_from_the_cli_ends_a_waiting_submit_with_130(workdir, cli, serve):
+    d = serve(_slow_bench(workdir))
     waiter = subprocess.Popen(
         [
             sys.executable,
@@ -102,9 +76,9 @@ def test_abort_from_the_cli_ends_a_waiting_submit_with_130(workdir, cli, daemon)
     assert c.get(f"/v1/runs/{status['run']}").json()["state"] == "aborted"
 
 
-def test_client_errors_have_their_exit_codes(workdir, cli, daemon, monkeypatch):
+def test_client_errors_have_their_exit_codes(workdir, cli, serve, monkeypatch):
     monkeypatch.delenv("ORTHOD_TOKEN", raising=False)
-    d = daemon(token="tok-123")
+    d = serve(token="tok-123")
     code, _, err = cli("status", "--server", d.url)
     assert code == 2 and "401" in err and "token" in err
     monkeypatch.setenv("ORTHOD_TOKEN", "tok-123")

@@ -8,39 +8,16 @@ start, pause or abort anything — and the stage must not have moved.
 from __future__ import annotations
 
 import socket
-from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import httpx
 import pytest
 from serve_process import wait_until
 
-from orthod.daemon.server import RunningDaemon, ServeOptions
+from orthod.daemon.server import RunningDaemon
 
 YAML = {"content-type": "application/yaml"}
 EVIL = "https://evil.example"
-
-
-@pytest.fixture
-def serve(workdir: Path) -> Iterator[Callable[..., RunningDaemon]]:
-    started: list[RunningDaemon] = []
-
-    def start(**options: object) -> RunningDaemon:
-        d = RunningDaemon(
-            ServeOptions(
-                bench_file=workdir / "bench-sim.yaml",
-                port=0,
-                runs_dir=workdir / "d-runs",
-                log_level="warning",
-                **options,  # type: ignore[arg-type]
-            )
-        )
-        started.append(d)
-        return d
-
-    yield start
-    for d in started:
-        d.stop()
 
 
 def campaign(workdir: Path) -> bytes:

@@ -4,8 +4,6 @@ event loop, one encoding and one wake-up per batch of events, bounded backlogs."
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Iterator
-from pathlib import Path
 
 import httpx
 import pytest
@@ -15,7 +13,7 @@ import orthod.daemon.app as app_mod
 import orthod.daemon.core as core_mod
 import orthod.daemon.feed as feed_mod
 from orthod.daemon.feed import END, OVERFLOW, EventFeed
-from orthod.daemon.server import RunningDaemon, ServeOptions
+from orthod.daemon.server import RunningDaemon
 
 YAML = {"content-type": "application/yaml"}
 
@@ -87,17 +85,8 @@ def test_a_subscriber_that_falls_behind_is_cut_off_and_the_others_get_everything
 
 
 @pytest.fixture
-def daemon(workdir: Path) -> Iterator[RunningDaemon]:
-    d = RunningDaemon(
-        ServeOptions(
-            bench_file=workdir / "bench-sim.yaml",
-            port=0,
-            runs_dir=workdir / "d-runs",
-            log_level="warning",
-        )
-    )
-    yield d
-    d.stop()
+def daemon(serve) -> RunningDaemon:
+    return serve()
 
 
 def test_a_busy_daemon_answers_409_without_parsing_or_validating(workdir, daemon, monkeypatch):

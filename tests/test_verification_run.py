@@ -13,7 +13,6 @@ import shutil
 
 import compensation_helpers
 import numpy as np
-import test_daemon
 import yaml
 from compensation_helpers import run_campaign
 from test_daemon import client, wait_final
@@ -23,7 +22,6 @@ from orthod.store import read_events, read_samples
 # shared fixtures: the demo run (once per session) and the daemon starter
 demo_dir = compensation_helpers.demo_dir
 demo_run = compensation_helpers.demo_run
-serve = test_daemon.serve
 
 
 def test_the_compensated_demo_is_square_within_its_uncertainty(workdir, demo_run):
