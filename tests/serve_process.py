@@ -42,6 +42,17 @@ def wait_until(
         time.sleep(interval_s)
 
 
+def orthod_process(*args: str, cwd: Path) -> subprocess.Popen[str]:
+    """``orthod ARGS`` as a child process in ``cwd``, its output piped as text."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "orthod.cli", *args],
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
 class ServeProcess:
     """``orthod serve BENCH --port P --runs-dir DIR [extra]`` as a child process."""
 

@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
+import benchfiles
 import yaml
+from serve_process import orthod_process
 
 from orthod.cli import main
 from sim_backends.config import SimConfig
@@ -48,19 +47,17 @@ def demo_campaign(
     points: int = 25,
     tolerance_mm: float = 0.004,
 ) -> Path:
-    """The demo campaign (optionally moved by ``shift_mm`` on every axis) on ``bench``."""
-    data = yaml.safe_load((ROOT / "configs" / "campaign-demo.yaml").read_text())
-    data["bench"] = bench if isinstance(bench, dict) else str(bench)
-    for traj in data["trajectories"]:
-        traj["start_mm"] = [v + shift_mm for v in traj["start_mm"]]
-        traj["points"] = points
-    data["acquisition"]["settle_s"] = 0.0
-    data["acquisition"]["position_tolerance_mm"] = tolerance_mm
-    data["output"] = {"dir": str(tmp_path / "runs" / name)}
-    data["name"] = name
-    path = tmp_path / f"{name}.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
+    """The demo campaign (optionally moved by ``shift_mm`` on every axis) on ``bench``,
+    with no settle time."""
+    return benchfiles.demo_campaign(
+        tmp_path,
+        bench,
+        name,
+        shift_mm=shift_mm,
+        points=points,
+        settle_s=0.0,
+        tolerance_mm=tolerance_mm,
+    )
 
 
 def run_dir(tmp_path: Path, name: str) -> Path:
@@ -70,17 +67,6 @@ def run_dir(tmp_path: Path, name: str) -> Path:
 
 def events_of(run: Path) -> list[dict]:
     return [json.loads(x) for x in (run / "events.jsonl").read_text().splitlines()]
-
-
-def orthod_proc(*args: str, cwd: Path) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "orthod.cli", *args],
-        cwd=cwd,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
-    )
 
 
 def wait_for(predicate, what: str, bound_s: float = 20.0) -> None:
@@ -219,7 +205,7 @@ def test_demo_through_simbench_at_250_steps_per_mm_matches_the_in_process_sim(
     sim_file = tmp_path / "bench-sim-250.yaml"
     sim_file.write_text(yaml.safe_dump(data))
     out = tmp_path / "simbench-bench.yaml"
-    proc = orthod_proc("simbench", str(sim_file), "--write-bench", str(out), cwd=tmp_path)
+    proc = orthod_process("simbench", str(sim_file), "--write-bench", str(out), cwd=tmp_path)
     try:
         wait_for(out.exists, "simbench's bench file")
         assert main(["run", str(demo_campaign(tmp_path, out, "wire"))]) == 0
@@ -363,7 +349,7 @@ def test_sigterm_to_devices_move_stops_the_stage(tmp_path) -> None:
     sim.time_scale = 1.0
     with WireBench(sim) as wire:
         bench = write_bench(tmp_path, wire)
-        proc = orthod_proc("devices", "move", str(bench), "--to", "40,0,0", cwd=tmp_path)
+        proc = orthod_process("devices", "move", str(bench), "--to", "40,0,0", cwd=tmp_path)
         wait_for(lambda: wire.grbl.position_mm()[0] > 1.0, "the carriage under way")
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=20)
@@ -419,7 +405,7 @@ def test_ctrl_c_during_the_preflight_move_stops_the_stage_and_exits_130(tmp_path
     sim.time_scale = 1.0
     with WireBench(sim) as wire:
         campaign = demo_campaign(tmp_path, write_bench(tmp_path, wire), "ctrlc", points=4)
-        proc = orthod_proc("run", str(campaign), cwd=tmp_path)
+        proc = orthod_process("run", str(campaign), cwd=tmp_path)
         wait_for(lambda: wire.grbl.position_mm()[0] > 1.0, "the pre-flight move under way")
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)

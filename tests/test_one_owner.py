@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from serve_process import wait_until
+from serve_process import orthod_process, wait_until
 
 from drivers.bus import Bus
 from drivers.errors import PortBusy
@@ -142,16 +142,6 @@ def test_orthod_run_is_refused_on_the_bench_a_daemon_owns(workdir, cli):
     assert code == 0, err
 
 
-def _orthod(*args: str, cwd: Path) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "orthod.cli", *args],
-        cwd=cwd,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-
-
 def test_on_a_wire_bench_a_second_run_and_a_daemon_are_refused_while_a_run_holds_it(
     workdir: Path,
 ):
@@ -159,7 +149,7 @@ def test_on_a_wire_bench_a_second_run_and_a_daemon_are_refused_while_a_run_holds
     bench_sim["sim"]["time_scale"] = 1  # real time: the first run lasts
     (workdir / "bench-rt.yaml").write_text(yaml.safe_dump(bench_sim))
     wire = workdir / "wire-bench.yaml"
-    sim = _orthod("simbench", "bench-rt.yaml", "--write-bench", str(wire), cwd=workdir)
+    sim = orthod_process("simbench", "bench-rt.yaml", "--write-bench", str(wire), cwd=workdir)
     first = None
     try:
         wait_until(lambda: wire.exists() or sim.poll() is not None, 20, what="simbench")
@@ -167,7 +157,7 @@ def test_on_a_wire_bench_a_second_run_and_a_daemon_are_refused_while_a_run_holds
         campaign = yaml.safe_load((workdir / "campaign-demo.yaml").read_text())
         campaign["bench"] = "wire-bench.yaml"
         (workdir / "campaign-wire.yaml").write_text(yaml.safe_dump(campaign))
-        first = _orthod("run", "campaign-wire.yaml", cwd=workdir)
+        first = orthod_process("run", "campaign-wire.yaml", cwd=workdir)
 
         def started() -> bool:
             events = list((workdir / "runs").glob("*/events.jsonl"))

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from benchfiles import demo_campaign
 
 from orthod.config import load_bench
 
@@ -135,19 +136,6 @@ def test_simbench_refuses_a_hardware_bench_with_exit_2(tmp_path: Path, simbench)
     assert not (tmp_path / "x.yaml").exists()
 
 
-def _campaign(tmp_path: Path, bench: Path, name: str, settle_s: float | None = None) -> Path:
-    """The demo campaign on ``bench``, optionally with another settle time."""
-    data = yaml.safe_load((ROOT / "configs" / "campaign-demo.yaml").read_text())
-    data["bench"] = str(bench)
-    if settle_s is not None:
-        data["acquisition"]["settle_s"] = settle_s
-    data["output"] = {"dir": str(tmp_path / "runs" / name)}
-    data["name"] = name
-    path = tmp_path / f"{name}.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
-
-
 def _results(tmp_path: Path, name: str) -> dict:
     (run,) = (tmp_path / "runs" / name).iterdir()
     return json.loads((run / "results.json").read_text())
@@ -163,8 +151,8 @@ def test_demo_campaign_through_real_drivers_matches_the_in_process_sim(
     # rate: the simulated vibration is over before the next request, so the
     # demo's 0.2 s settle would only cost wall time (15 s) there. The
     # in-process run is the demo as shipped (its virtual clock settles for free).
-    wire_campaign = _campaign(tmp_path, out, "wire", settle_s=0.0)
-    sim_campaign = _campaign(tmp_path, ROOT / "configs" / "bench-sim.yaml", "inproc")
+    wire_campaign = demo_campaign(tmp_path, out, "wire", settle_s=0.0)
+    sim_campaign = demo_campaign(tmp_path, ROOT / "configs" / "bench-sim.yaml", "inproc")
     monkeypatch.chdir(tmp_path)
     t0 = time.monotonic()
     assert main(["run", str(wire_campaign)]) == 0
@@ -212,7 +200,7 @@ def test_lossy_rs485_campaign_completes_with_every_retry_logged_and_no_wrong_sam
     with WireBench(SimConfig.model_validate(sim_data), name="lossy", options=options) as wire:
         bench = tmp_path / "lossy-bench.yaml"
         bench.write_text(yaml.safe_dump(wire.bench_dict(), sort_keys=False))
-        campaign = _campaign(tmp_path, bench, "lossy", settle_s=0.0)
+        campaign = demo_campaign(tmp_path, bench, "lossy", settle_s=0.0)
         monkeypatch.chdir(tmp_path)
         assert main(["run", str(campaign)]) == 0
         stats = dict(wire.rs485.stats)
