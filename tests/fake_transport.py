@@ -15,7 +15,10 @@ behave live in ``sim_backends``.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from typing import Any
+
+from drivers.bus import Bus
 
 
 class FakeTransport:
@@ -89,3 +92,27 @@ class FakeTransport:
             raise AssertionError(f"reply bytes never read: {bytes(self._rx)!r}")
         if self.discarded:
             raise AssertionError(f"driver discarded bytes unread: {bytes(self.discarded)!r}")
+
+
+def fake_bus(
+    name: str,
+    steps: Iterable[tuple[bytes, bytes | None]],
+    *,
+    retries: int = 0,
+    events: list[Any] | None = None,
+    **bus_options: Any,
+) -> tuple[Bus, FakeTransport]:
+    """A :class:`~drivers.bus.Bus` on a :class:`FakeTransport` playing ``steps``, with a
+    50 ms timeout; every retry it makes is appended to ``events`` when given."""
+    fake = FakeTransport(steps)
+    on_retry: Callable[[Any], None] | None = events.append if events is not None else None
+    bus = Bus(
+        name,
+        "socket://fake",
+        transport=fake,
+        timeout_s=0.05,
+        retries=retries,
+        on_retry=on_retry,
+        **bus_options,
+    )
+    return bus, fake

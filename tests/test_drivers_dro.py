@@ -3,23 +3,14 @@
 from __future__ import annotations
 
 import pytest
-from fake_transport import FakeTransport
+from fake_transport import FakeTransport, fake_bus
 
-from drivers.bus import Bus
 from drivers.dro import DroAscii, parse_dro_line
 from drivers.errors import DeviceTimeout, ProtocolError
 
 
 def dro_with(steps, retries: int = 0, events: list | None = None) -> tuple[DroAscii, FakeTransport]:
-    fake = FakeTransport(steps)
-    bus = Bus(
-        "dro",
-        "socket://fake",
-        transport=fake,
-        timeout_s=0.05,
-        retries=retries,
-        on_retry=events.append if events is not None else None,
-    )
+    bus, fake = fake_bus("dro", steps, retries=retries, events=events)
     return DroAscii(bus), fake
 
 

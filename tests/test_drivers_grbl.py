@@ -64,6 +64,15 @@ def status(state: str, x: float, y: float, z: float, extra: str = "|FS:0,0") -> 
     return f"<{state}|MPos:{x:.3f},{y:.3f},{z:.3f}{extra}>\r\n".encode()
 
 
+# a board that resets on open and starts locked: its banner, '?' (Alarm), '$$', '?'
+OPENS_LOCKED = [
+    (b"", BANNER + LOCKED),
+    (b"?", status("Alarm", 0, 0, 0)),
+    SETTINGS,
+    (b"?", status("Alarm", 0, 0, 0)),
+]
+
+
 def stage_with(steps, travel=TRAVEL, **kw) -> tuple[GrblStage, FakeTransport, TickingClock]:
     fake = FakeTransport(steps)
     bus = Bus("motion", "socket://fake", baudrate=115200, transport=fake, timeout_s=1.0, retries=0)
@@ -195,10 +204,7 @@ def test_no_answer_at_all_fails_naming_the_port() -> None:
 def test_connect_unlocks_when_locked_then_absolute_mm_mode() -> None:
     stage, fake, _ = stage_with(
         [
-            (b"", BANNER + LOCKED),
-            (b"?", status("Alarm", 0, 0, 0)),
-            SETTINGS,
-            (b"?", status("Alarm", 0, 0, 0)),
+            *OPENS_LOCKED,
             (b"$X\n", b"[MSG:Caution: Unlocked]\r\nok\r\n"),
             (b"G90 G21\n", b"ok\r\n"),
         ]
@@ -213,10 +219,7 @@ def test_home_on_start_homes_without_polling_during_homing() -> None:
     # GRBL may not answer '?' during $H: the driver asks none, it waits for the ok.
     stage, fake, _ = stage_with(
         [
-            (b"", BANNER + LOCKED),
-            (b"?", status("Alarm", 0, 0, 0)),
-            SETTINGS,
-            (b"?", status("Alarm", 0, 0, 0)),
+            *OPENS_LOCKED,
             (b"$H\n", b""),
             (b"", b"ok\r\n"),
             (b"G90 G21\n", b"ok\r\n"),

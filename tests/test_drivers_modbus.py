@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from fake_transport import FakeTransport
+from fake_transport import FakeTransport, fake_bus
 from rtu_frames import rtu
 
 from drivers.bus import Bus, WireLog
@@ -20,17 +20,7 @@ from drivers.modbus import ModbusRtuMaster, crc16, read_request_frame
 def make_bus(
     steps, *, retries: int = 2, events: list | None = None, **kw
 ) -> tuple[Bus, FakeTransport]:
-    fake = FakeTransport(steps)
-    bus = Bus(
-        "rs485",
-        "socket://fake",
-        transport=fake,
-        timeout_s=0.05,
-        retries=retries,
-        on_retry=events.append if events is not None else None,
-        **kw,
-    )
-    return bus, fake
+    return fake_bus("rs485", steps, retries=retries, events=events, **kw)
 
 
 # Frames of the Modbus spec / ADAM manuals, written out in full.

@@ -8,6 +8,7 @@ in, events written — never elapsed time.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import signal
@@ -38,26 +39,11 @@ def write_bench(tmp_path: Path, wire: WireBench, name: str = "wire-bench.yaml") 
     return path
 
 
-def demo_campaign(
-    tmp_path: Path,
-    bench: Path | dict,
-    name: str,
-    *,
-    shift_mm: float = 0.0,
-    points: int = 25,
-    tolerance_mm: float = 0.004,
-) -> Path:
-    """The demo campaign (optionally moved by ``shift_mm`` on every axis) on ``bench``,
-    with no settle time."""
-    return benchfiles.demo_campaign(
-        tmp_path,
-        bench,
-        name,
-        shift_mm=shift_mm,
-        points=points,
-        settle_s=0.0,
-        tolerance_mm=tolerance_mm,
-    )
+# The demo campaign (moved by ``shift_mm`` on every axis) on ``bench``, with no
+# settle time: demo_campaign(tmp_path, bench, name, shift_mm=, points=, tolerance_mm=)
+demo_campaign = functools.partial(
+    benchfiles.demo_campaign, points=25, settle_s=0.0, tolerance_mm=0.004
+)
 
 
 def run_dir(tmp_path: Path, name: str) -> Path:
