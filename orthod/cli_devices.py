@@ -18,10 +18,12 @@ is stopped first).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import signal
 import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -50,22 +52,35 @@ def _err(msg: str) -> None:
     typer.echo(msg, err=True)
 
 
-def _open(bench_file: Path, wire_log: Path | None) -> Bench:
-    """Load and open the bench; bad files exit 2, unopenable hardware exits 1."""
+@contextlib.contextmanager
+def _open(bench_file: Path, wire_log: Path | None) -> Iterator[Bench]:
+    """The bench, loaded, locked and opened; closed and unlocked at the end.
+
+    Bad files exit 2; a bench another orthod process owns (a run, a daemon)
+    exits 1 naming it, before anything is sent (a reading transmits on the
+    lines it would share); unopenable hardware exits 1.
+    """
     from orthod.bench_access import open_bench
     from orthod.config import load_bench
     from orthod.errors import OrthodError
+    from orthod.locks import bench_keys, lock_bench
 
     try:
         cfg = load_bench(bench_file)
+        lock = lock_bench(cfg.name, bench_keys(cfg, bench_file, None))
     except OrthodError as exc:
         _err(f"error: {exc}")
         raise typer.Exit(exc.exit_code) from None
-    try:
-        return open_bench(cfg, wire_log=str(wire_log) if wire_log else None)
-    except DeviceError as exc:
-        _err(f"error: {exc}")
-        raise typer.Exit(1) from None
+    with lock:
+        try:
+            bench = open_bench(cfg, wire_log=str(wire_log) if wire_log else None)
+        except DeviceError as exc:
+            _err(f"error: {exc}")
+            raise typer.Exit(1) from None
+        try:
+            yield bench
+        finally:
+            bench.close()
 
 
 def _fmt(value: float | None) -> str:
@@ -118,12 +133,16 @@ def _raise_signalled(signum: int, frame: object) -> None:
     raise _Signalled(signum)
 
 
-def _run(bench_file: Path, wire_log: Path | None, action) -> None:
+def _run(bench_file: Path, wire_log: Path | None, action: Callable[[Bench], None]) -> None:
     """Open the bench, run ``action(bench)``, map device errors to exit codes.
 
     SIGINT and SIGTERM stop the stage before exiting (130, 143).
     """
-    bench = _open(bench_file, wire_log)
+    with _open(bench_file, wire_log) as bench:
+        _act(bench, action)
+
+
+def _act(bench: Bench, action: Callable[[Bench], None]) -> None:
     previous = {}
     if threading.current_thread() is threading.main_thread():
         previous = {
@@ -151,7 +170,6 @@ def _run(bench_file: Path, wire_log: Path | None, action) -> None:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        bench.close()
 
 
 @devices_app.command("read")

@@ -152,7 +152,6 @@ def watch(
 
 def watch_command(bench_file: Path, hz: float, count: int, wire_log: Path | None) -> int:
     """``orthod devices watch``; the exit code."""
-    import typer
 
     from orthod.cli_devices import _err, _open
     from orthod.live import sensor_ranges
@@ -171,15 +170,11 @@ def watch_command(bench_file: Path, hz: float, count: int, wire_log: Path | None
     except OrthodError as exc:
         _err(f"error: {exc}")
         return exc.exit_code
-    bench = _open(bench_file, wire_log)
-    try:
-        watch(bench, cfg.name, sensor_ranges(cfg), hz, count)
-    except KeyboardInterrupt:
-        # Nothing is sent to the stage: watching never moved it, so there is nothing to stop.
-        _err("stopped watching (the stage was not touched)")
-        return 130
-    except typer.Exit:
-        raise
-    finally:
-        bench.close()
+    with _open(bench_file, wire_log) as bench:
+        try:
+            watch(bench, cfg.name, sensor_ranges(cfg), hz, count)
+        except KeyboardInterrupt:
+            # Nothing is sent to the stage: watching never moved it, so nothing to stop.
+            _err("stopped watching (the stage was not touched)")
+            return 130
     return 0

@@ -27,7 +27,7 @@ from orthod.config import (
 )
 from orthod.errors import EstimationError, RunFailed, StorageError, UserInputError
 from orthod.estimate.analysis import analyze
-from orthod.locks import BenchBusy, BenchLock, bench_keys, lock_bench
+from orthod.locks import BenchLock, bench_keys, lock_bench
 from orthod.plan import Plan, check_campaign, check_resolvable, check_sensor_ranges, work_centre
 from orthod.reanalysis import (
     APPLIED_FILE,
@@ -304,6 +304,43 @@ def _prepare_hardware(
     return None
 
 
+def _open_store(
+    loaded: LoadedCampaign,
+    resolved: dict[str, Any],
+    *,
+    resume_dir: Path | None,
+    output_dir: Path | None,
+    run_dir: Path | None,
+) -> tuple[RunStore, set[tuple[str, int, int]], float]:
+    """The run's store: the resumed directory (its points done and the bench time it
+    reached), the caller's reserved ``run_dir``, or a new directory under the output."""
+    campaign = loaded.campaign
+    done: set[tuple[str, int, int]] = set()
+    time_offset_s = 0.0
+    if resume_dir is not None:
+        resume_dir = Path(resume_dir)
+        if not (resume_dir / CAMPAIGN_FILE).exists():
+            raise UserInputError(f"{resume_dir}: not a run directory (no campaign.yaml)")
+        stored, _ = read_run_campaign(resume_dir)
+        if not same_campaign(resolved, stored):
+            raise UserInputError(
+                f"--resume {resume_dir}: the campaign differs from the run's own campaign.yaml"
+            )
+        store = RunStore(resume_dir)
+        store.open(truncate_to_rows=0)
+        rows = read_samples(store.samples_path)
+        done = {s.key for s in rows}
+        time_offset_s = resumed_time_s(store, rows, simulated=loaded.bench.sim is not None)
+    elif run_dir is not None:
+        store = RunStore(Path(run_dir))
+        atomic_write_text(store.path / CAMPAIGN_FILE, campaign_text(resolved))
+        store.open(truncate_to_rows=None)
+    else:
+        out = output_dir if output_dir is not None else Path(campaign.output.dir)
+        store = RunStore.create(out, campaign.name, resolved)
+    return store, done, time_offset_s
+
+
 def execute(
     loaded: LoadedCampaign,
     *,
@@ -331,38 +368,29 @@ def execute(
         compensation = resumed_compensation(Path(resume_dir), compensation)
     plan = plan_or_raise(loaded, compensation)
     resolved = resolved_campaign_dict(loaded)
-    done: set[tuple[str, int, int]] = set()
-    time_offset_s = 0.0
-    if resume_dir is not None:
-        resume_dir = Path(resume_dir)
-        if not (resume_dir / CAMPAIGN_FILE).exists():
-            raise UserInputError(f"{resume_dir}: not a run directory (no campaign.yaml)")
-        stored, _ = read_run_campaign(resume_dir)
-        if not same_campaign(resolved, stored):
-            raise UserInputError(
-                f"--resume {resume_dir}: the campaign differs from the run's own campaign.yaml"
-            )
-        store = RunStore(resume_dir)
-        store.open(truncate_to_rows=0)
-        rows = read_samples(store.samples_path)
-        done = {s.key for s in rows}
-        time_offset_s = resumed_time_s(store, rows, simulated=loaded.bench.sim is not None)
-    elif run_dir is not None:
-        store = RunStore(Path(run_dir))
-        atomic_write_text(store.path / CAMPAIGN_FILE, campaign_text(resolved))
-        store.open(truncate_to_rows=None)
-    else:
-        out = output_dir if output_dir is not None else Path(campaign.output.dir)
-        store = RunStore.create(out, campaign.name, resolved)
-    if compensation is not None and resume_dir is None:
-        atomic_write_text(
-            store.path / APPLIED_FILE, dumps_json(compensation_applied(compensation)) + "\n"
-        )
-    if on_store is not None:
-        on_store(store)
-    control = control or RunControl()
     owns_bench = bench is None
+    # One owner per bench (not while a daemon or another run drives it), taken before
+    # anything is written: a refused run leaves no run directory behind.
     bench_lock: BenchLock | None = None
+    if owns_bench:
+        bench_lock = lock_bench(
+            loaded.bench.name, bench_keys(loaded.bench, loaded.bench_path, loaded.path)
+        )
+    try:
+        store, done, time_offset_s = _open_store(
+            loaded, resolved, resume_dir=resume_dir, output_dir=output_dir, run_dir=run_dir
+        )
+        if compensation is not None and resume_dir is None:
+            atomic_write_text(
+                store.path / APPLIED_FILE, dumps_json(compensation_applied(compensation)) + "\n"
+            )
+        if on_store is not None:
+            on_store(store)
+    except BaseException:
+        if bench_lock is not None:
+            bench_lock.release()
+        raise
+    control = control or RunControl()
     status: RunStatus = "failed"
     reason = ""
     hooked = False
@@ -370,19 +398,12 @@ def execute(
     try:
         try:
             if bench is None:
-                # one owner per bench: not while a daemon or another run drives it
-                bench_lock = lock_bench(
-                    loaded.bench.name, bench_keys(loaded.bench, loaded.bench_path, loaded.path)
-                )
                 bench = open_bench(
                     loaded.bench,
                     wire_log=wire_log,
                     on_retry=lambda info: store.event("retry", **info),
                     work_centre_mm=work_centre(plan),
                 )
-        except BenchBusy as exc:
-            store.event("stop", status="failed", reason=str(exc))
-            raise
         except DeviceError as exc:
             store.event("stop", status="failed", reason=str(exc))
             raise RunFailed(f"cannot open the bench: {exc}") from exc

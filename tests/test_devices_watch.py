@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import pytest
@@ -40,13 +41,14 @@ def test_ctrl_c_exits_130_and_sends_nothing_to_the_stage(
     calls: list[str] = []
     opened = orthod.cli_devices._open
 
+    @contextlib.contextmanager
     def spying_open(path: Path, wire_log: Path | None):
-        bench = opened(path, wire_log)
-        for name in ("stop", "move_to", "home", "connect"):
-            monkeypatch.setattr(
-                bench.stage, name, lambda *a, _n=name, **k: calls.append(_n), raising=True
-            )
-        return bench
+        with opened(path, wire_log) as bench:
+            for name in ("stop", "move_to", "home", "connect"):
+                monkeypatch.setattr(
+                    bench.stage, name, lambda *a, _n=name, **k: calls.append(_n), raising=True
+                )
+            yield bench
 
     reads = 0
     real_read = orthod.cli_watch.read_bench

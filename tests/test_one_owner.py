@@ -138,7 +138,21 @@ def test_orthod_run_is_refused_on_the_bench_a_daemon_owns(workdir, cli):
     assert f"bench 'bench-sim' is in use by pid {os.getpid()}" in err
     assert "Traceback" not in err
     assert d.daemon.bench.model.moves == 0
+    assert not list(workdir.glob("runs/*"))  # refused before anything was written
     code, _, err = cli("run", "campaign-demo.yaml")  # the daemon gone, the bench is free
+    assert code == 0, err
+
+
+def test_devices_commands_are_refused_on_the_bench_a_daemon_owns(workdir, cli, serve):
+    d = serve()
+    for args in (("read",), ("move", "--to", "25,25,25"), ("home",), ("watch", "--count", "1")):
+        code, out, err = cli("devices", args[0], "bench-sim.yaml", *args[1:])
+        assert code == 1, (args, err)
+        assert f"bench 'bench-sim' is in use by pid {os.getpid()}" in err
+        assert "Traceback" not in err and out == ""
+    assert d.daemon.bench.model.moves == 0
+    d.stop()
+    code, _, err = cli("devices", "read", "bench-sim.yaml")  # the daemon gone: free
     assert code == 0, err
 
 
@@ -184,6 +198,7 @@ def test_on_a_wire_bench_a_second_run_and_a_daemon_are_refused_while_a_run_holds
             if proc is not None and proc.poll() is None:
                 proc.kill()
                 proc.communicate()
+    assert len(list(workdir.glob("runs/*"))) == 1  # the refused run left no directory
     for refused in (second, serve):
         assert refused.returncode == 1, refused.stderr
         assert f"is in use by pid {first.pid}" in refused.stderr
