@@ -178,6 +178,34 @@ def test_a_body_that_trickles_in_is_cut_off_with_408(workdir, serve):
     nothing_started(c, d)
 
 
+@pytest.mark.parametrize(
+    "head",
+    [b"", b"GET /v1/status HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: "],
+    ids=["silent", "trickling-headers"],
+)
+def test_a_request_head_that_never_completes_is_cut_off_with_408(workdir, serve, head):
+    d = serve(body_timeout_s=0.5)
+    with socket.create_connection(("127.0.0.1", d.port), timeout=10) as s:
+        s.sendall(head)
+        answer = b""  # the server answers on its own and closes
+        while chunk := s.recv(4096):
+            answer += chunk
+    assert answer.startswith(b"HTTP/1.1 408"), answer
+    assert b"0.5 s" in answer
+    # a keep-alive connection's next request is held to the same deadline
+    with socket.create_connection(("127.0.0.1", d.port), timeout=10) as s:
+        s.sendall(b"GET /v1/status HTTP/1.1\r\nHost: 127.0.0.1:%d\r\n\r\n" % d.port)
+        first = s.recv(65536)
+        assert first.startswith(b"HTTP/1.1 200"), first
+        s.sendall(b"GET /v1/status HTTP/1.1\r\nHost: 1")
+        answer = b""
+        while chunk := s.recv(4096):
+            answer += chunk
+        assert b"HTTP/1.1 408" in answer, answer
+    c = httpx.Client(base_url=d.url, timeout=30)
+    nothing_started(c, d)
+
+
 def test_move_refuses_unknown_keys_and_404_hides_the_runs_directory(workdir, serve):
     d = serve()
     c = httpx.Client(base_url=d.url, timeout=30)

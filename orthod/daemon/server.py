@@ -8,6 +8,7 @@ close, the worker finishes, the bench is closed, and the process exits 0
 
 from __future__ import annotations
 
+import asyncio
 import ipaddress
 import os
 import signal
@@ -19,7 +20,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 
+import h11
 import uvicorn
+from uvicorn.protocols.http.h11_impl import H11Protocol
 
 from drivers.errors import DeviceError
 from orthod.bench_access import open_bench
@@ -41,6 +44,54 @@ WORKER_STOP_TIMEOUT_S = 120.0
 SWITCH_INTERVAL_S = 0.0005
 
 
+class _HeaderDeadlineProtocol(H11Protocol):
+    """uvicorn's h11 protocol with a deadline on a request's head.
+
+    uvicorn times out an idle keep-alive connection, and the guard times out a
+    body that trickles in, but nothing bounds a request line and headers sent a
+    byte at a time (or a connection opened and left silent): each would hold a
+    connection, and a handful would exhaust them. Here a connection that has
+    not completed a request head within ``head_timeout_s`` of opening (or of
+    the first byte of its next request) is answered 408 and closed.
+    """
+
+    head_timeout_s: float = BODY_TIMEOUT_S
+    _head_timer: asyncio.TimerHandle | None = None
+
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+        super().connection_made(transport)
+        self._arm_head_timer()
+
+    def data_received(self, data: bytes) -> None:
+        if self.conn.their_state is h11.IDLE and self._head_timer is None:
+            self._arm_head_timer()  # the first bytes of a keep-alive connection's next request
+        super().data_received(data)
+        if self.conn.their_state is not h11.IDLE:
+            self._cancel_head_timer()  # the head is in: the body has its own deadline
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._cancel_head_timer()
+        super().connection_lost(exc)
+
+    def _arm_head_timer(self) -> None:
+        self._head_timer = self.loop.call_later(self.head_timeout_s, self._head_too_slow)
+
+    def _cancel_head_timer(self) -> None:
+        if self._head_timer is not None:
+            self._head_timer.cancel()
+            self._head_timer = None
+
+    def _head_too_slow(self) -> None:
+        self._head_timer = None
+        if self.conn.their_state is h11.IDLE and not self.transport.is_closing():
+            text = f"request head not received within {self.head_timeout_s:g} s\n".encode()
+            self.transport.write(
+                b"HTTP/1.1 408 Request Timeout\r\ncontent-type: text/plain\r\n"
+                b"content-length: %d\r\nconnection: close\r\n\r\n%s" % (len(text), text)
+            )
+            self.transport.close()
+
+
 @dataclass(frozen=True)
 class ServeOptions:
     """``orthod serve`` options."""
@@ -55,7 +106,7 @@ class ServeOptions:
     campaigns_dir: Path | None = None
     #: Host names answered besides the loopback names and the address served
     allowed_hosts: tuple[str, ...] = ()
-    #: how long a client may take to send a request body (s)
+    #: how long a client may take to send a request's head, and then its body (s)
     body_timeout_s: float = BODY_TIMEOUT_S
 
 
@@ -165,6 +216,11 @@ def build(options: ServeOptions) -> tuple[Daemon, _Server]:
         access_log=False,
         timeout_graceful_shutdown=GRACEFUL_TIMEOUT_S,
         lifespan="off",
+        http=type(
+            "HeaderDeadlineProtocol",
+            (_HeaderDeadlineProtocol,),
+            {"head_timeout_s": options.body_timeout_s},
+        ),
     )
     return daemon, _Server(config, daemon)
 
