@@ -10,17 +10,18 @@ import json
 import math
 import socket
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 import yaml
+from benchfiles import sim_bench
 from serve_process import wait_until
 from spec_examples import MINIMAL_SIM_BENCH, SPEC_CAMPAIGN
 
-from orthod.daemon.server import RunningDaemon, ServeOptions
+from orthod.daemon.server import RunningDaemon
 from orthod.store import read_events, read_samples
 from sim_backends.bench import axes_from_angles
 
@@ -29,18 +30,6 @@ FINAL = ("completed", "failed", "aborted")
 
 
 # -- helpers -------------------------------------------------------------------
-def sim_bench(workdir: Path, name: str = "bench-test.yaml", **changes: object) -> Path:
-    """A copy of bench-sim.yaml with ``sim.`` keys changed (dotted paths)."""
-    data = yaml.safe_load((workdir / "bench-sim.yaml").read_text())
-    for dotted, value in changes.items():
-        node = data["sim"]
-        *parents, leaf = dotted.split(".")
-        for p in parents:
-            node = node.setdefault(p, {})
-        node[leaf] = value
-    path = workdir / name
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
 
 
 def demo(workdir: Path, points: int | None = None, **changes: object) -> bytes:
@@ -85,32 +74,6 @@ def sse(c: httpx.Client, path: str, **kw: object) -> Iterator[tuple[str, dict]]:
                 kind = line[6:].strip()
             elif line.startswith("data:"):
                 data += line[5:].strip()
-
-
-@pytest.fixture
-def serve(workdir: Path) -> Iterator[Callable[..., RunningDaemon]]:
-    """Start daemons (stopped at the end): serve(bench, token=, public_read=, runs=)."""
-    started: list[RunningDaemon] = []
-
-    def start(
-        bench: Path, *, token: str | None = None, public_read: bool = False, runs: str = "d-runs"
-    ) -> RunningDaemon:
-        d = RunningDaemon(
-            ServeOptions(
-                bench_file=bench,
-                port=0,
-                token=token,
-                public_read=public_read,
-                runs_dir=workdir / runs,
-                log_level="warning",
-            )
-        )
-        started.append(d)
-        return d
-
-    yield start
-    for d in started:
-        d.stop()
 
 
 def client(d: RunningDaemon, token: str | None = None) -> httpx.Client:
@@ -322,7 +285,8 @@ def test_public_read_opens_reads_but_not_mutating_calls(workdir, serve):
 
 # -- readings and moves -----------------------------------------------------------
 def test_readings_have_the_devices_read_shape(workdir, serve):
-    d = serve(workdir / "bench-sim.yaml")
+    # no settling vibration: a read straight after the move sees only the 10 µm noise
+    d = serve(sim_bench(workdir, **{"stage.settle_s": 0}))
     c = client(d)
     r = c.post("/v1/stage/move", json={"to_mm": [25, 25, 25]})
     assert r.status_code == 200 and r.json()["in_position"]
@@ -330,7 +294,7 @@ def test_readings_have_the_devices_read_shape(workdir, serve):
     assert set(doc) == {"sensors", "encoders", "stage"}
     assert set(doc["sensors"]) == {"a", "b", "c"}
     # at the block's zero position every sensor reads mid-range (0 ± noise)
-    assert all(abs(v) < 0.05 for v in doc["sensors"].values())
+    assert all(abs(v) < 0.05 for v in doc["sensors"].values()), doc
     # in position: within the 1 µm tolerance, exactly 1 µm included (decimal rulers)
     assert doc["encoders"] == pytest.approx({"x": 25, "y": 25, "z": 25}, abs=0.001 + 1e-9)
     assert doc["stage"] == pytest.approx({"x": 25, "y": 25, "z": 25}, abs=0.005)
