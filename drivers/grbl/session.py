@@ -61,13 +61,14 @@ class GrblSession:
         self.bus = bus
         self.name = name
         self.clock = clock
+        self.on_event = on_event
+        self.events: list[dict[str, Any]] = []  # what on_event was told, in order
+        self.messages: list[str] = []  # [MSG:…] and other pushed text, for logs
+        # how long the opening listens for a banner, and for a board that reset on open
         self.banner_timeout_s = banner_timeout_s
         self.boot_wait_s = boot_wait_s
-        self.on_event = on_event
         #: the controller's ``$$``, read once per connection (None until then)
         self.settings: GrblSettings | None = None
-        self.messages: list[str] = []  # [MSG:…] and other pushed text, for logs
-        self.events: list[dict[str, Any]] = []  # what on_event was told, in order
         self.last_status: GrblStatus | None = None
         self._attached = False
         self._session = 0
