@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from serve_process import wait_until
+from serve_process import orthod_process, wait_until
 
 from drivers.bus import Bus
 from drivers.errors import PortBusy
@@ -138,18 +138,22 @@ def test_orthod_run_is_refused_on_the_bench_a_daemon_owns(workdir, cli):
     assert f"bench 'bench-sim' is in use by pid {os.getpid()}" in err
     assert "Traceback" not in err
     assert d.daemon.bench.model.moves == 0
+    assert not list(workdir.glob("runs/*"))  # refused before anything was written
     code, _, err = cli("run", "campaign-demo.yaml")  # the daemon gone, the bench is free
     assert code == 0, err
 
 
-def _orthod(*args: str, cwd: Path) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "orthod.cli", *args],
-        cwd=cwd,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+def test_devices_commands_are_refused_on_the_bench_a_daemon_owns(workdir, cli, serve):
+    d = serve()
+    for args in (("read",), ("move", "--to", "25,25,25"), ("home",), ("watch", "--count", "1")):
+        code, out, err = cli("devices", args[0], "bench-sim.yaml", *args[1:])
+        assert code == 1, (args, err)
+        assert f"bench 'bench-sim' is in use by pid {os.getpid()}" in err
+        assert "Traceback" not in err and out == ""
+    assert d.daemon.bench.model.moves == 0
+    d.stop()
+    code, _, err = cli("devices", "read", "bench-sim.yaml")  # the daemon gone: free
+    assert code == 0, err
 
 
 def test_on_a_wire_bench_a_second_run_and_a_daemon_are_refused_while_a_run_holds_it(
@@ -159,7 +163,7 @@ def test_on_a_wire_bench_a_second_run_and_a_daemon_are_refused_while_a_run_holds
     bench_sim["sim"]["time_scale"] = 1  # real time: the first run lasts
     (workdir / "bench-rt.yaml").write_text(yaml.safe_dump(bench_sim))
     wire = workdir / "wire-bench.yaml"
-    sim = _orthod("simbench", "bench-rt.yaml", "--write-bench", str(wire), cwd=workdir)
+    sim = orthod_process("simbench", "bench-rt.yaml", "--write-bench", str(wire), cwd=workdir)
     first = None
     try:
         wait_until(lambda: wire.exists() or sim.poll() is not None, 20, what="simbench")
@@ -167,7 +171,7 @@ def test_on_a_wire_bench_a_second_run_and_a_daemon_are_refused_while_a_run_holds
         campaign = yaml.safe_load((workdir / "campaign-demo.yaml").read_text())
         campaign["bench"] = "wire-bench.yaml"
         (workdir / "campaign-wire.yaml").write_text(yaml.safe_dump(campaign))
-        first = _orthod("run", "campaign-wire.yaml", cwd=workdir)
+        first = orthod_process("run", "campaign-wire.yaml", cwd=workdir)
 
         def started() -> bool:
             events = list((workdir / "runs").glob("*/events.jsonl"))
@@ -194,6 +198,7 @@ def test_on_a_wire_bench_a_second_run_and_a_daemon_are_refused_while_a_run_holds
             if proc is not None and proc.poll() is None:
                 proc.kill()
                 proc.communicate()
+    assert len(list(workdir.glob("runs/*"))) == 1  # the refused run left no directory
     for refused in (second, serve):
         assert refused.returncode == 1, refused.stderr
         assert f"is in use by pid {first.pid}" in refused.stderr
