@@ -269,6 +269,22 @@ def test_a_straight_move_stays_one_line_with_all_three_axes(cli, run, tmp_path):
     assert np.allclose(q, c @ np.array([40.0, 10, 10]), atol=1e-5)
 
 
+def test_a_command_is_refused_exactly_where_the_stage_would_refuse_it(cli, run, tmp_path):
+    # one travel rule (drivers.base.outside_travel): what the rewriter writes, the stage takes
+    from drivers.base import outside_travel
+
+    c = np.linalg.inv(_m(run))
+    travel = dict.fromkeys("xyz", (0.0, 50.0))
+    for beyond_mm in (0.0, 5e-7, 1e-3):
+        r = np.array([10.0, 10.0, (50.0 + beyond_mm) / c[2, 2]])
+        program = f"G0 X10 Y10 Z10\nG1 X10 Y10 Z{r[2]:.12f} F100\n"
+        code, _, err = rewrite(cli, run, tmp_path, program)
+        stage_refuses = bool(outside_travel(c @ r, travel))
+        assert stage_refuses == (beyond_mm > 0)
+        assert code == (2 if stage_refuses else 0), (beyond_mm, err)
+        assert ("outside travel_mm.z" in err) == stage_refuses
+
+
 @pytest.mark.parametrize(
     "line, why",
     [

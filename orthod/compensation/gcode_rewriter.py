@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drivers.base import TRAVEL_TOLERANCE_MM, outside_travel
 from orthod import __version__
 from orthod.compensation.gcode_arcs import ArcError, arc_points, radius_centre
 from orthod.compensation.gcode_syntax import (
@@ -87,8 +88,13 @@ class Rewriter:
         rounding = 0.5 * 10.0**-self.decimals * math.sqrt(3) * m_norm
         self.chord_tol = tolerance_mm - 2 * rounding
         self.travel = comp.travel_mm
+        # the stage's own travel rule (drivers.base): a command the rewriter lets
+        # through is one the stage accepts
         self._box = (
-            [(lo - 1e-6, hi + 1e-6) for lo, hi in (self.travel[a] for a in "xyz")]
+            [
+                (lo - TRAVEL_TOLERANCE_MM, hi + TRAVEL_TOLERANCE_MM)
+                for lo, hi in (self.travel[a] for a in "xyz")
+            ]
             if self.travel is not None
             else []
         )
@@ -142,16 +148,17 @@ class Rewriter:
         box = self._box
         if None not in q and all(lo <= v <= hi for v, (lo, hi) in zip(q, box, strict=True)):  # type: ignore[operator]
             return
-        for axis, v in zip("xyz", q, strict=True):
-            if v is None:
-                continue
-            lo, hi = self.travel[axis]
-            if not (lo - 1e-6 <= v <= hi + 1e-6):
-                raise self._refuse(
-                    line,
-                    f"the stage command {axis}={v:.4f} mm is outside travel_mm.{axis} "
-                    f"[{lo:g}, {hi:g}] of bench {self.comp.bench!r} (run {self.comp.run})",
-                )
+        # an axis not yet known (None) is not checked: put it mid-travel
+        known = [
+            (lo + hi) / 2 if v is None else v
+            for v, (lo, hi) in zip(q, (self.travel[a] for a in "xyz"), strict=True)
+        ]
+        for axis, v, (lo, hi) in outside_travel(known, self.travel)[:1]:
+            raise self._refuse(
+                line,
+                f"the stage command {axis}={v:.4f} mm is outside travel_mm.{axis} "
+                f"[{lo:g}, {hi:g}] of bench {self.comp.bench!r} (run {self.comp.run})",
+            )
 
     def _speed_ratio(self, a: tuple[float, ...], b: tuple[float, ...]) -> float:
         """|C·Δr| / |Δr|: stage path length per mm of true path."""
