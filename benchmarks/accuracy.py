@@ -6,7 +6,7 @@ mutual angles 90°, 88.578°, 87.137°, 85.682°, 84.213°, 82.728°; sensors of
 uniformly within ±10°, gauge block rotated within ±1° about each axis,
 25 points × 0.3 mm per trajectory, encoders of 0.1 µm, straight guides.
 Every seed is one simulated campaign (the physics of sim_backends.bench
-and the sequencing of orthod run, vectorised: orthod.study_campaigns);
+and the sequencing of orthod run, vectorised: orthod.study.campaigns);
 the paper method (plain TLS, fixed 0.02 mm rejection, no calibration) and
 orthod (robust rejection, encoder-referenced scale calibration) analyse the
 SAME samples. Prints bias ± standard error and RMS error per group and
@@ -23,7 +23,7 @@ import time
 from table4 import GROUPS, seeds_option, table4_study  # benchmarks/ is on the path of its scripts
 
 from orthod.config import AnalysisConfig
-from orthod.study import MonteCarloStudy, campaign_errors, summarize
+from orthod.study.sensitivity import MonteCarloStudy, campaign_errors, summarize
 
 
 def group_study(angle: float, seeds: int) -> MonteCarloStudy:

@@ -8,7 +8,7 @@ point, settle 0.2 s: ≈ 1 s a point) whose three sensors drift by 1 µm/min,
 each with a sign drawn once per group. The guides are straight, so that the
 truth is the axes' angle at any travel. Every seed is one simulated campaign
 (the physics and sequencing of orthod run, vectorised:
-orthod.study_campaigns); the same bench, seeds and analysis run with
+orthod.study.campaigns); the same bench, seeds and analysis run with
 ``passes: 1`` and ``passes: 2``. Prints per group and pair bias ± standard
 error and RMS error of each, the single pass's predicted bias ((drift rate ×
 time per line)/travel, first order through the estimator), the two-pass u,
@@ -25,7 +25,7 @@ import time
 import numpy as np
 from table4 import GROUPS, seeds_option, table4_study  # benchmarks/ is on the path of its scripts
 
-from orthod.study import MonteCarloStudy, campaign_errors, summarize
+from orthod.study.sensitivity import MonteCarloStudy, campaign_errors, summarize
 
 RATE_MM_MIN = 0.001
 

@@ -45,8 +45,8 @@ print(dt, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 REWRITE = """
 import resource, sys, time
 from pathlib import Path
-from orthod.compensation.gcode import rewrite_file
-from orthod.compensation.transform import load_compensation
+from orthod.machine.gcode import rewrite_file
+from orthod.machine.transform import load_compensation
 comp = load_compensation(sys.argv[3])
 t0 = time.process_time()
 stats = rewrite_file(comp, Path(sys.argv[1]), Path(sys.argv[2]), tolerance_mm=0.001)

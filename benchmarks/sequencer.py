@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
+from orthod.campaign.plan import build_plan
+from orthod.campaign.runner import execute
+from orthod.campaign.sequencer import Sequencer
 from orthod.config import load_campaign
-from orthod.plan import build_plan
-from orthod.runner import execute
-from orthod.sequencer import Sequencer
 from orthod.store import RunStore
 from sim_backends.devices import build_sim_bench
 

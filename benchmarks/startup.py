@@ -1,6 +1,6 @@
 """Start-up time of the command line: whole processes, against ``import typer``.
 
-Each command loads only what it uses (``orthod.cli`` registers its heavier
+Each command loads only what it uses (``orthod.cli.main`` registers its heavier
 sub-commands lazily), so a command's start-up is the interpreter, typer and
 the modules of that command. Measured in the same run, interleaved so that a
 change in the machine's load hits every command alike:
@@ -34,12 +34,12 @@ PY = sys.executable
 
 COMMANDS: dict[str, list[str]] = {
     "import typer": [PY, "-c", "import typer"],
-    "orthod --version": [PY, "-m", "orthod.cli", "--version"],
-    "orthod check demo": [PY, "-m", "orthod.cli", "check", "configs/campaign-demo.yaml"],
+    "orthod --version": [PY, "-m", "orthod.cli.main", "--version"],
+    "orthod check demo": [PY, "-m", "orthod.cli.main", "check", "configs/campaign-demo.yaml"],
     "orthod devices read sim": [
         PY,
         "-m",
-        "orthod.cli",
+        "orthod.cli.main",
         "devices",
         "read",
         "configs/bench-sim.yaml",

@@ -13,7 +13,7 @@ import argparse
 import math
 from typing import Any
 
-from orthod.study import MonteCarloStudy
+from orthod.study.sensitivity import MonteCarloStudy
 
 GROUPS = (90.0, 88.578, 87.137, 85.682, 84.213, 82.728)
 

@@ -1,5 +1,5 @@
 # The paper's Section 4.3 sensitivity simulation: the ten cases of its Tables 2
-# (cases I–V) and 3 (VI–X). The model is Section 4.2's (see orthod/study.py):
+# (cases I–V) and 3 (VI–X). The model is Section 4.2's (see orthod/study/sensitivity.py):
 # a 12 mm cube rotated by (θu, θv, θw) about P6 = (0, 0, 0) with
 # R = Rw(θw)·Rv(θv)·Ru(θu), sensors at M_A, M_B, M_C with L0 = 50 mm, beams
 # and trajectories given by their direction angles (α, β, γ) in Q-UVW, deg.

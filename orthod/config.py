@@ -327,7 +327,7 @@ class CampaignConfig(_Strict):
 
 
 # -- study (orthod simulate) ---------------------------------------------------
-# The study models live in orthod.study; schema() imports them lazily.
+# The study models live in orthod.study.sensitivity; schema() imports them lazily.
 
 
 # -- loading -------------------------------------------------------------------
@@ -382,7 +382,7 @@ def load_campaign(path: str | Path) -> LoadedCampaign:
 
 def plan_problems_error(loaded: LoadedCampaign, problems: list[str], what: str) -> ConfigError:
     """Plan problems as a ConfigError naming, for each, the field it comes from and its line."""
-    from orthod.plan import problem_path
+    from orthod.campaign.plan import problem_path
 
     located = []
     for text in problems:

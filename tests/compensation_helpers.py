@@ -72,7 +72,7 @@ def run_campaign(workdir: Path, campaign_file: str, *extra: str) -> Path:
     """``orthod run`` in-process in ``workdir``; returns the new run directory."""
     import os
 
-    from orthod.cli import main
+    from orthod.cli.main import main
 
     before = set((workdir / "runs").iterdir()) if (workdir / "runs").exists() else set()
     cwd = os.getcwd()

@@ -38,7 +38,7 @@ def write_yaml(path: Path, data: dict) -> Path:
 @pytest.fixture
 def cli(capsys: pytest.CaptureFixture):
     """Run `orthod ARGS` in-process: returns (exit code, stdout, stderr)."""
-    from orthod.cli import main
+    from orthod.cli.main import main
 
     def run(*args: str) -> tuple[int, str, str]:
         code = main(list(args))

@@ -45,7 +45,7 @@ def wait_until(
 def orthod_process(*args: str, cwd: Path) -> subprocess.Popen[str]:
     """``orthod ARGS`` as a child process in ``cwd``, its output piped as text."""
     return subprocess.Popen(
-        [sys.executable, "-m", "orthod.cli", *args],
+        [sys.executable, "-m", "orthod.cli.main", *args],
         cwd=cwd,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -68,7 +68,7 @@ class ServeProcess:
         self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.client = DaemonClient(self.url, token, timeout_s=10)
-        cmd = [sys.executable, "-m", "orthod.cli", "serve", str(bench)]
+        cmd = [sys.executable, "-m", "orthod.cli.main", "serve", str(bench)]
         cmd += ["--port", str(self.port), "--runs-dir", str(runs_dir), *extra]
         # a file, not a pipe: nobody reads while it runs, and a full pipe would block it
         self._log = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 - lives as long as the child

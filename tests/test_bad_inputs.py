@@ -1014,7 +1014,7 @@ CASES: list[Case] = [
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """One completed demo run whose files the data cases copy and corrupt."""
-    from orthod.cli import main
+    from orthod.cli.main import main
 
     base = tmp_path_factory.mktemp("bad-inputs-run")
     for f in (ROOT / "configs").glob("*.yaml"):

@@ -22,9 +22,9 @@ import yaml
 from drivers.analog import preset_scale, raw_to_volts
 from drivers.bus import Bus
 from drivers.hgc import AiChannel, HgcModbusAi
+from orthod.campaign.plan import check_campaign
+from orthod.campaign.runner import execute
 from orthod.config import load_campaign
-from orthod.plan import check_campaign
-from orthod.runner import execute
 from orthod.store import SAMPLES_HEADER, read_events, read_samples
 from sim_backends.bench import BenchModel
 from sim_backends.config import SimConfig
@@ -332,7 +332,7 @@ def test_demo_with_two_passes_resumes_after_a_kill_in_a_return_pass(workdir: Pat
     _two_pass(workdir)
     _edit(workdir / "bench-sim.yaml", **{"sim.time_scale": 0.02})
     proc = subprocess.Popen(
-        [sys.executable, "-m", "orthod.cli", "run", "campaign-demo.yaml"],
+        [sys.executable, "-m", "orthod.cli.main", "run", "campaign-demo.yaml"],
         cwd=workdir,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

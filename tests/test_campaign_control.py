@@ -14,9 +14,9 @@ import pytest
 import yaml
 from benchfiles import sim_bench
 
+from orthod.campaign.runner import execute
 from orthod.config import load_campaign
 from orthod.errors import UserInputError
-from orthod.runner import execute
 from orthod.store import read_events, read_samples
 from sim_backends.devices import build_sim_bench
 
@@ -63,7 +63,7 @@ def test_out_of_range_campaign_exits_2_and_moves_nothing(workdir, cli, where):
 
 def _start_run(workdir: Path, *extra: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "orthod.cli", "run", "c.yaml", *extra],
+        [sys.executable, "-m", "orthod.cli.main", "run", "c.yaml", *extra],
         cwd=workdir,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -183,8 +183,8 @@ def test_closed_loop_brings_each_point_within_tolerance(workdir):
 def test_pause_holds_between_points_and_resume_continues(workdir):
     import threading
 
-    from orthod.plan import build_plan
-    from orthod.sequencer import RunControl, Sequencer
+    from orthod.campaign.plan import build_plan
+    from orthod.campaign.sequencer import RunControl, Sequencer
     from orthod.store import RunStore
 
     loaded = load_campaign(_campaign(workdir))
@@ -222,8 +222,8 @@ def test_pause_holds_between_points_and_resume_continues(workdir):
 def test_abort_while_paused_stops_and_keeps_the_points(workdir):
     import threading
 
-    from orthod.plan import build_plan
-    from orthod.sequencer import RunControl, Sequencer
+    from orthod.campaign.plan import build_plan
+    from orthod.campaign.sequencer import RunControl, Sequencer
     from orthod.store import RunStore
 
     loaded = load_campaign(_campaign(workdir))
@@ -277,8 +277,8 @@ def test_abort_stops_a_long_move_part_way(workdir):
 
     import numpy as np
 
-    from orthod.plan import build_plan
-    from orthod.sequencer import RunControl, Sequencer
+    from orthod.campaign.plan import build_plan
+    from orthod.campaign.sequencer import RunControl, Sequencer
     from orthod.store import RunStore
 
     # from the machine zero the first approach is a 41 mm move: 8 s at 300 mm/min

@@ -306,7 +306,7 @@ def test_readings_have_the_devices_read_shape(workdir, serve):
 
 def _true_oxgh(model) -> tuple[np.ndarray, np.ndarray]:
     """(Q, M) of the true axes: O-XGH's basis in the world frame, and M = QᵀA
-    upper triangular with a positive diagonal (as orthod.estimate.compensation)."""
+    upper triangular with a positive diagonal (as orthod.estimate.correction_matrix)."""
     q, r = np.linalg.qr(model.axes)
     signs = np.sign(np.diag(r))
     return q * signs, signs[:, None] * r

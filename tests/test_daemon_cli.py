@@ -49,7 +49,7 @@ def test_abort_from_the_cli_ends_a_waiting_submit_with_130(workdir, cli, serve):
         [
             sys.executable,
             "-m",
-            "orthod.cli",
+            "orthod.cli.main",
             "submit",
             "campaign-demo.yaml",
             "--server",

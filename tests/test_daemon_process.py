@@ -18,7 +18,7 @@ from orthod.errors import UserInputError
 from orthod.store import read_events, read_samples
 
 YAML = {"content-type": "application/yaml"}
-SERVE = [sys.executable, "-m", "orthod.cli", "serve"]
+SERVE = [sys.executable, "-m", "orthod.cli.main", "serve"]
 
 
 def _bench(workdir: Path, time_scale: float) -> Path:

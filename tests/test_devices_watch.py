@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 from browser import sim_bench_file
 
-import orthod.cli_devices
-import orthod.cli_watch
+import orthod.cli.devices
+import orthod.cli.watch
 
 
 def test_watch_shows_each_reading_against_its_range(cli, tmp_path: Path) -> None:
@@ -39,7 +39,7 @@ def test_ctrl_c_exits_130_and_sends_nothing_to_the_stage(
 ) -> None:
     bench_file = sim_bench_file(tmp_path / "bench.yaml")
     calls: list[str] = []
-    opened = orthod.cli_devices._open
+    opened = orthod.cli.devices._open
 
     @contextlib.contextmanager
     def spying_open(path: Path, wire_log: Path | None):
@@ -51,7 +51,7 @@ def test_ctrl_c_exits_130_and_sends_nothing_to_the_stage(
             yield bench
 
     reads = 0
-    real_read = orthod.cli_watch.read_bench
+    real_read = orthod.cli.watch.read_bench
 
     def read_then_interrupt(bench):
         nonlocal reads
@@ -60,8 +60,8 @@ def test_ctrl_c_exits_130_and_sends_nothing_to_the_stage(
             raise KeyboardInterrupt
         return real_read(bench)
 
-    monkeypatch.setattr(orthod.cli_devices, "_open", spying_open)
-    monkeypatch.setattr(orthod.cli_watch, "read_bench", read_then_interrupt)
+    monkeypatch.setattr(orthod.cli.devices, "_open", spying_open)
+    monkeypatch.setattr(orthod.cli.watch, "read_bench", read_then_interrupt)
     code, out, err = cli("devices", "watch", str(bench_file), "--hz", "20")
     assert code == 130
     assert "stopped watching (the stage was not touched)" in err

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from orthod.campaign.runner import execute
 from orthod.config import load_campaign
-from orthod.runner import execute
 
 RATES = {"a": 0.003, "b": -0.002, "c": 0.004}  # mm/min
 

@@ -12,11 +12,11 @@ import pytest
 from fake_transport import FakeTransport
 from rtu_frames import rtu
 
-from orthod.cli_devices import devices_app  # noqa: F401 - the lead registers it in orthod.cli
+from orthod.cli.devices import devices_app  # noqa: F401 - the lead registers it in orthod.cli.main
 
 
 def run_cli(args: list[str], capsys) -> tuple[int, str, str]:
-    from orthod.cli import main
+    from orthod.cli.main import main
 
     code = main(["devices", *args])
     out, err = capsys.readouterr()

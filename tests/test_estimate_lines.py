@@ -11,7 +11,7 @@ from orthod.config import AnalysisConfig
 from orthod.errors import EstimationError
 from orthod.estimate.analysis import TrajectorySamples, analyze
 from orthod.estimate.angles import included_angle_deg
-from orthod.estimate.compensation import compensation_from_axes
+from orthod.estimate.correction_matrix import compensation_from_axes
 from orthod.estimate.lines import fit_with_rejection
 from sim_backends.bench import axes_from_angles, rotation_matrix
 

@@ -10,7 +10,7 @@ import pytest
 from orthod.config import AnalysisConfig
 from orthod.estimate.analysis import TrajectorySamples, analyze
 from orthod.estimate.uncertainty import shortest_interval
-from orthod.study import MonteCarloStudy, campaign_errors, summarize
+from orthod.study.sensitivity import MonteCarloStudy, campaign_errors, summarize
 from sim_backends.bench import axes_from_angles
 
 

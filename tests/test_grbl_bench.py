@@ -19,7 +19,7 @@ import benchfiles
 import yaml
 from serve_process import orthod_process
 
-from orthod.cli import main
+from orthod.cli.main import main
 from sim_backends.config import SimConfig
 from sim_backends.wire.bench import WireBench
 
@@ -218,9 +218,9 @@ def _small_campaign(tmp_path: Path, bench: Path, name: str, shift_mm: float = 0.
 
 
 def test_alarm_1_mid_run_then_the_next_run_recovers_by_reset_and_homing(tmp_path) -> None:
-    from orthod.bench_access import open_bench
+    from orthod.campaign.bench_access import open_bench
+    from orthod.campaign.runner import execute
     from orthod.config import load_bench
-    from orthod.runner import execute
     from sim_backends.wire.faults import GrblFaults, WireFaults
 
     with WireBench(sim_of()) as wire:
@@ -243,9 +243,9 @@ def test_alarm_1_mid_run_then_the_next_run_recovers_by_reset_and_homing(tmp_path
 
 
 def test_resuming_a_run_whose_position_was_lost_homes_before_moving(tmp_path) -> None:
-    from orthod.bench_access import open_bench
+    from orthod.campaign.bench_access import open_bench
+    from orthod.campaign.runner import execute
     from orthod.config import load_bench
-    from orthod.runner import execute
     from sim_backends.wire.faults import GrblFaults, WireFaults
 
     with WireBench(sim_of()) as wire:
@@ -268,9 +268,9 @@ def test_resuming_a_run_whose_position_was_lost_homes_before_moving(tmp_path) ->
 
 
 def test_alarm_2_then_the_next_run_unlocks_and_keeps_the_position(tmp_path) -> None:
-    from orthod.bench_access import open_bench
+    from orthod.campaign.bench_access import open_bench
+    from orthod.campaign.runner import execute
     from orthod.config import load_bench
-    from orthod.runner import execute
 
     stage = {"soft_limits": True, "travel_mm": {a: [-50, 0] for a in "xyz"}}
     sim = sim_of(**stage)
@@ -298,7 +298,7 @@ def test_alarm_2_then_the_next_run_unlocks_and_keeps_the_position(tmp_path) -> N
 def test_stop_during_a_move_resets_only_at_hold_0_and_leaves_no_alarm() -> None:
     import threading
 
-    from orthod.bench_access import open_bench
+    from orthod.campaign.bench_access import open_bench
     from orthod.config import BenchConfig
 
     sim = sim_of(accel_mm_s2=20.0)

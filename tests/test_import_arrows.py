@@ -49,7 +49,7 @@ def _loaded_by_command(*argv: str) -> set[str]:
     """Modules loaded by one ``orthod`` command run in a fresh interpreter."""
     code = (
         "import json, sys\n"
-        "from orthod.cli import main\n"
+        "from orthod.cli.main import main\n"
         f"rc = main({list(argv)!r})\n"
         "sys.stderr.write('\\nMODULES ' + json.dumps(sorted(sys.modules)) + '\\n')\n"
     )
@@ -66,13 +66,13 @@ def _heavy(loaded: set[str]) -> list[str]:
 
 def test_version_loads_no_command_code() -> None:
     loaded = _loaded_by_command("--version")
-    assert "orthod.cli" in loaded
+    assert "orthod.cli.main" in loaded
     assert _heavy(loaded) == []
     assert not [m for m in loaded if m.split(".")[0] in ("pydantic", "numpy", "yaml", "drivers")]
 
 
 def test_check_loads_neither_the_daemon_nor_the_report_nor_a_bus() -> None:
     loaded = _loaded_by_command("check", "configs/campaign-demo.yaml")
-    assert "orthod.plan" in loaded
+    assert "orthod.campaign.plan" in loaded
     assert _heavy(loaded) == []
     assert not [m for m in loaded if m.split(".")[0] in ("serial", "pymodbus")]

@@ -179,14 +179,14 @@ def test_on_a_wire_bench_a_second_run_and_a_daemon_are_refused_while_a_run_holds
 
         wait_until(started, 30, what="the first run to own the bench")
         second = subprocess.run(
-            [sys.executable, "-m", "orthod.cli", "run", "campaign-wire.yaml"],
+            [sys.executable, "-m", "orthod.cli.main", "run", "campaign-wire.yaml"],
             cwd=workdir,
             capture_output=True,
             text=True,
             timeout=60,
         )
         serve = subprocess.run(
-            [sys.executable, "-m", "orthod.cli", "serve", "wire-bench.yaml", "--port", "0"],
+            [sys.executable, "-m", "orthod.cli.main", "serve", "wire-bench.yaml", "--port", "0"],
             cwd=workdir,
             capture_output=True,
             text=True,

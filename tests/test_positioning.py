@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from orthod.positioning import Positioner
+from orthod.campaign.positioning import Positioner
 from sim_backends.config import SimConfig
 from sim_backends.devices import build_sim_bench
 

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from orthod.campaign.reanalysis import analyze_run_dir, same_campaign
 from orthod.errors import ConfigError
-from orthod.reanalysis import analyze_run_dir, same_campaign
 
 
 @pytest.fixture

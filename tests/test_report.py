@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import yaml
 
-from orthod.cli import main
+from orthod.cli.main import main
 from orthod.report import build_report, line_residuals, run_status, trajectory_groups
 from orthod.store import read_samples, to_trajectories
 

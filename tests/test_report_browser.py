@@ -14,7 +14,7 @@ import pytest
 import yaml
 from browser import BrowserPage
 
-from orthod.cli import main
+from orthod.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"

@@ -14,7 +14,7 @@ import pytest
 import yaml
 
 from orthod import __version__
-from orthod.cli import main
+from orthod.cli.main import main
 from orthod.report import build_report
 
 ROOT = Path(__file__).resolve().parents[1]

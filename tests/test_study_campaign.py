@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import yaml
 
+from orthod.campaign.runner import execute
 from orthod.config import load_campaign
-from orthod.runner import execute
 from orthod.store import read_samples
-from orthod.study import load_study, run_study
-from orthod.study_campaigns import simulate_campaigns
+from orthod.study.campaigns import simulate_campaigns
+from orthod.study.sensitivity import load_study, run_study
 
 
 def write_yaml(path: Path, data: dict) -> Path:

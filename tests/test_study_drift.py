@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from orthod.study import MonteCarloStudy, campaign_errors, summarize
-from orthod.study_monte_carlo import coverage_warnings, run_monte_carlo
+from orthod.study.monte_carlo import coverage_warnings, run_monte_carlo
+from orthod.study.sensitivity import MonteCarloStudy, campaign_errors, summarize
 
 RATES = {"a": 0.001, "b": 0.001, "c": -0.001}  # mm/min: 1 µm/min, xy's two add up
 CAMPAIGNS = 2000  # coverage SE 0.47 %: 95 ± 1.5 % is a 3-SE band

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from orthod.study import load_study, run_study
+from orthod.study.sensitivity import load_study, run_study
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLES = ROOT / "configs" / "study-paper-tables.yaml"
@@ -129,7 +129,7 @@ def test_scale_calibration_removes_the_error_in_every_case(result: dict) -> None
 def test_cli_simulate_json_prints_the_cases() -> None:
     import typer
 
-    from orthod.cli_simulate import simulate
+    from orthod.cli.simulate import simulate
 
     app = typer.Typer()
     app.command()(simulate)
@@ -169,7 +169,7 @@ def test_cli_simulate_json_prints_the_cases() -> None:
 def test_bad_study_files_exit_2_naming_the_field(tmp_path: Path, text: str, field: str) -> None:
     import typer
 
-    from orthod.cli_simulate import simulate
+    from orthod.cli.simulate import simulate
 
     path = tmp_path / "study.yaml"
     path.write_text(text)

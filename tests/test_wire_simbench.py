@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def orthod(*args: str, cwd: Path, timeout: float = 60) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "orthod.cli", *args],
+        [sys.executable, "-m", "orthod.cli.main", *args],
         cwd=cwd,
         capture_output=True,
         text=True,
@@ -43,7 +43,7 @@ def start_simbench(bench_sim: Path, out: Path, *extra: str) -> subprocess.Popen[
         [
             sys.executable,
             "-m",
-            "orthod.cli",
+            "orthod.cli.main",
             "simbench",
             str(bench_sim),
             "--write-bench",
@@ -144,7 +144,7 @@ def _results(tmp_path: Path, name: str) -> dict:
 def test_demo_campaign_through_real_drivers_matches_the_in_process_sim(
     tmp_path: Path, simbench, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from orthod.cli import main
+    from orthod.cli.main import main
 
     proc, out = simbench
     # simbench runs the bench's time_scale 0 on the wall clock at an infinite
@@ -186,7 +186,7 @@ def test_lossy_rs485_campaign_completes_with_every_retry_logged_and_no_wrong_sam
     """5 % dropped and 1 % corrupted replies on both modules, retries 4 (issue 4)."""
     import csv
 
-    from orthod.cli import main
+    from orthod.cli.main import main
     from sim_backends.config import SimConfig
     from sim_backends.wire.bench import WireBench, WireOptions
 

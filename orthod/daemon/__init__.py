@@ -5,6 +5,6 @@ only code that touches them (:mod:`orthod.daemon.worker`). HTTP handlers
 (:mod:`orthod.daemon.app`) only read state and queue requests to that
 worker, so a slow or misbehaving client can never stall acquisition.
 Runs are the same run directories ``orthod run`` writes
-(:func:`orthod.runner.execute`), kept under ``--runs-dir`` and listed again
+(:func:`orthod.campaign.runner.execute`), kept under ``--runs-dir`` and listed again
 after a restart (:mod:`orthod.daemon.runs`).
 """

@@ -1,6 +1,6 @@
 """``orthod serve`` and its client commands ``submit``, ``status``, ``abort``.
 
-Registered into ``orthod``'s Typer app by :mod:`orthod.cli`. Client exit
+Registered into ``orthod``'s Typer app by :mod:`orthod.cli.main`. Client exit
 codes: 0 success (``submit --wait``: the run completed); 1 the run failed, or
 no daemon answered, or it refused (409: a run is active); 2 bad input (the
 campaign file, a 4xx naming the field, a missing or wrong token); 130 the
@@ -124,7 +124,7 @@ def submit(
     if state == "completed":
         code, results = client.get(f"/v1/runs/{run_id}/results")
         if code == 200:
-            from orthod.cli import format_summary
+            from orthod.cli.main import format_summary
 
             typer.echo(format_summary(results))
     else:
@@ -136,9 +136,9 @@ def submit(
 
 def _follow(client: DaemonClient, run_id: str) -> str:
     """Show the run's progress on stderr until it ends; its final state."""
-    from orthod.cli import ProgressBar
+    from orthod.campaign.sequencer import Progress
+    from orthod.cli.main import ProgressBar
     from orthod.errors import OrthodError
-    from orthod.sequencer import Progress
 
     bar = ProgressBar()
     try:

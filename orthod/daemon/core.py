@@ -29,8 +29,10 @@ import yaml
 
 from drivers.base import Bench
 from drivers.errors import DeviceError
-from orthod import bench_access
-from orthod.compensation.transform import RunCompensation, load_compensation
+from orthod.campaign import bench_access
+from orthod.campaign.reanalysis import same_campaign
+from orthod.campaign.runner import build_report_safely, execute, plan_or_raise
+from orthod.campaign.sequencer import Progress, RunControl
 from orthod.config import (
     BenchConfig,
     LoadedCampaign,
@@ -45,9 +47,7 @@ from orthod.daemon.runs import RunRecord, count_sample_rows, created_from_dir_na
 from orthod.daemon.worker import BenchWorker
 from orthod.errors import ConfigError, RunFailed, StorageError, UserInputError
 from orthod.locks import BenchLock
-from orthod.reanalysis import same_campaign
-from orthod.runner import build_report_safely, execute, plan_or_raise
-from orthod.sequencer import Progress, RunControl
+from orthod.machine.transform import RunCompensation, load_compensation
 from orthod.store import atomic_write_text, campaign_text, new_run_dir, storage_error
 from orthod.yamlio import load_yaml
 

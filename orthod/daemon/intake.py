@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from orthod.campaign.plan import Plan, check_campaign, check_resolvable, problem_path
 from orthod.config import (
     BenchConfig,
     LoadedCampaign,
@@ -24,7 +25,6 @@ from orthod.config import (
 )
 from orthod.daemon.errors import BadRequest, Invalid, UnsupportedMediaType
 from orthod.errors import ConfigError
-from orthod.plan import Plan, check_campaign, check_resolvable, problem_path
 from orthod.yamlio import load_yaml
 
 #: request bodies the API reads (anything else is refused with 415 before parsing)

@@ -17,8 +17,8 @@ import numpy as np
 
 from drivers.base import AXES, Bench, outside_travel, vec3
 from drivers.errors import DeviceError
+from orthod.campaign.positioning import Positioner
 from orthod.daemon.errors import Invalid
-from orthod.positioning import Positioner
 
 #: closed-loop moves: "in position" per docs/reference.md §5
 MOVE_TOLERANCE_MM = 0.001
@@ -49,7 +49,7 @@ def plan_move(
     ``frame: orthogonal``: ``to_mm`` is r in O-XGH of run ``compensation``,
     origin at the stage's machine zero, and the command is
     ``command_for(r)`` = C·r, that run's transform
-    (:meth:`orthod.compensation.transform.RunCompensation.command_for`).
+    (:meth:`orthod.machine.transform.RunCompensation.command_for`).
     """
     target = np.asarray(to_mm, dtype=float)
     if target.shape != (3,) or not np.all(np.isfinite(target)):

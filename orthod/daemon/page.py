@@ -42,11 +42,11 @@ from fastapi import FastAPI, HTTPException, Query, Request
 from fastapi.responses import Response, StreamingResponse
 
 from drivers.base import AXES
+from orthod.campaign.live import CENTRED_FRACTION, NEAR_LIMIT_FRACTION, sensor_ranges
 from orthod.daemon.core import Daemon
 from orthod.daemon.errors import NotFound
 from orthod.daemon.intake import parse_campaign_body
 from orthod.daemon.readings import DEFAULT_HZ, MAX_HZ, ReadingsHub
-from orthod.live import CENTRED_FRACTION, NEAR_LIMIT_FRACTION, sensor_ranges
 
 #: campaign files the page may list and load from --campaigns-dir
 CAMPAIGN_SUFFIXES = (".yaml", ".yml", ".json")
@@ -124,7 +124,7 @@ def bench_document(daemon: Daemon, campaigns_dir: Path | None) -> dict[str, Any]
             if bench.sensors is not None
             else None
         ),
-        # where the page's gauges turn "centred" and "near the limit" (orthod.live)
+        # where the page's gauges turn "centred" and "near the limit" (orthod.campaign.live)
         "centred_fraction": CENTRED_FRACTION,
         "near_limit_fraction": NEAR_LIMIT_FRACTION,
         "encoders": list(AXES) if bench.encoders is not None else None,
@@ -171,8 +171,8 @@ def check_document(daemon: Daemon, data: Any) -> dict[str, Any]:
     verification run through that run's C). A valid campaign that cannot run
     answers 200 with ``ok: false``, its plan, and each problem with its field path.
     """
+    from orthod.campaign.plan import problem_path
     from orthod.daemon.intake import plan_submission
-    from orthod.plan import problem_path
 
     # the same validation and plan as a submission, so a check that says
     # "can run" is never refused by POST /v1/runs
@@ -302,9 +302,9 @@ def _live_analysis(run_dir: Path) -> dict[str, Any]:
     """Lines, σ/η residuals and angles of the complete rows so far (closed-form U)."""
     import yaml
 
+    from orthod.campaign.reanalysis import analyze_partial
     from orthod.config import campaign_from_data
     from orthod.errors import OrthodError
-    from orthod.reanalysis import analyze_partial
     from orthod.store import read_samples, to_trajectories
 
     analysis = None

@@ -25,7 +25,7 @@ import uvicorn
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
 from drivers.errors import DeviceError
-from orthod.bench_access import open_bench
+from orthod.campaign.bench_access import open_bench
 from orthod.config import BenchConfig, load_bench
 from orthod.daemon.app import create_app
 from orthod.daemon.core import Daemon

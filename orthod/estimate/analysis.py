@@ -24,7 +24,7 @@ from orthod.estimate.angles import (
 )
 from orthod.estimate.budget import budget_record, calibration_u_record
 from orthod.estimate.calibration import ScaleCalibration, fit_scale_calibration
-from orthod.estimate.compensation import compensation_from_axes, stage_axes
+from orthod.estimate.correction_matrix import compensation_from_axes, stage_axes
 from orthod.estimate.drift import DriftFit
 from orthod.estimate.drift_removal import (
     drift_plan,

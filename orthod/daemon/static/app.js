@@ -220,7 +220,7 @@ function showSensor(name, value) {
   const span = r.max_mm - r.min_mm;
   const frac = (value - r.min_mm) / span;
   const off = Math.abs(value - r.target_mm) / (span / 2);
-  const b = state.bench; // thresholds from the daemon (orthod.live), one rule for page and terminal
+  const b = state.bench; // thresholds from the daemon (orthod.campaign.live), one rule for page and terminal
   card.dataset.state = off > 1 ? "out-of-range" : off > b.near_limit_fraction ? "near-limit"
     : off < b.centred_fraction ? "centred" : "in-range";
   meter.textContent = mm(value) + " mm";

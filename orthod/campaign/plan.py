@@ -347,7 +347,7 @@ def check_campaign(
         read_time = bench.sim.sensors.read_time_s
         start: Vec3 | None = vec3(bench.sim.stage.home_mm)
         module_period: float | None = bench.sim.sensors.sample_period_s
-        from orthod.stage_limits import check_stage_limits, limits_of_sim
+        from orthod.campaign.stage_limits import check_stage_limits, limits_of_sim
 
         limits = limits_of_sim(bench)
         assert limits is not None

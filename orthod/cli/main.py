@@ -22,15 +22,15 @@ from orthod.errors import OrthodError, UserInputError
 # (or listed by --help): `orthod --version` or `check` loads no daemon, no
 # FastAPI, no driver it does not use.
 LAZY_COMMANDS: dict[str, tuple[str, str]] = {
-    "devices": ("orthod.cli_devices", "devices_app"),
-    "simulate": ("orthod.cli_simulate", "simulate"),
-    "simbench": ("orthod.cli_simbench", "simbench"),
+    "devices": ("orthod.cli.devices", "devices_app"),
+    "simulate": ("orthod.cli.simulate", "simulate"),
+    "simbench": ("orthod.cli.simbench", "simbench"),
     "serve": ("orthod.daemon.cli", "serve"),
     "submit": ("orthod.daemon.cli", "submit"),
     "status": ("orthod.daemon.cli", "status"),
     "abort": ("orthod.daemon.cli", "abort"),
-    "export": ("orthod.cli_compensation", "export"),
-    "compensate": ("orthod.cli_compensation", "compensate"),
+    "export": ("orthod.cli.compensation", "export"),
+    "compensate": ("orthod.cli.compensation", "compensate"),
 }
 
 
@@ -142,7 +142,7 @@ class ProgressBar:
         self.tty = sys.stderr.isatty()
         self._last_pct = -1
 
-    def __call__(self, p) -> None:  # p: orthod.sequencer.Progress
+    def __call__(self, p) -> None:  # p: orthod.campaign.sequencer.Progress
         pct = int(100 * p.done / max(p.total, 1))
         eta = int(p.eta_s)
         text = (
@@ -180,14 +180,14 @@ def run(
     ] = None,
 ) -> None:
     """Run a campaign on the bench it names and write a run directory."""
+    from orthod.campaign.runner import execute
+    from orthod.campaign.sequencer import RunControl
     from orthod.config import load_campaign
-    from orthod.runner import execute
-    from orthod.sequencer import RunControl
 
     loaded = load_campaign(campaign)
     comp = None
     if compensation is not None:
-        from orthod.compensation.transform import load_compensation
+        from orthod.machine.transform import load_compensation
 
         comp = load_compensation(compensation)
     control = RunControl()
@@ -255,7 +255,7 @@ def run(
 
 
 def _build_report(run_dir: Path) -> None:
-    from orthod.runner import build_report_safely
+    from orthod.campaign.runner import build_report_safely
 
     problem = build_report_safely(run_dir)
     if problem:
@@ -271,8 +271,8 @@ def analyze(
     json_out: Annotated[bool, typer.Option("--json", help="one results document per line")] = False,
 ) -> None:
     """Re-analyse recorded runs."""
+    from orthod.campaign.reanalysis import analyze_run_dir, analyze_samples_file
     from orthod.config import load_analysis
-    from orthod.reanalysis import analyze_run_dir, analyze_samples_file
     from orthod.store import dumps_json
 
     cfg = load_analysis(analysis) if analysis else None
@@ -293,14 +293,14 @@ def analyze(
 @app.command()
 def check(campaign: Annotated[Path, typer.Argument(help="campaign YAML file")]) -> None:
     """Validate a campaign and its bench and predict every point; moves nothing."""
+    from orthod.campaign.plan import check_campaign, check_resolvable
     from orthod.config import load_campaign
-    from orthod.plan import check_campaign, check_resolvable
 
     loaded = load_campaign(campaign)
     plan = check_campaign(loaded.campaign, loaded.bench)
     plan.problems.extend(check_resolvable(loaded.campaign, loaded.bench))
     if loaded.bench.sim is None:
-        from orthod.stage_limits import check_controller
+        from orthod.campaign.stage_limits import check_controller
 
         check_controller(loaded.campaign, plan, loaded.bench)
     typer.echo(f"campaign {loaded.campaign.name!r} on bench {loaded.bench.name!r}")
@@ -349,7 +349,7 @@ def schema(
 
 
 def _study_model():
-    from orthod.study import StudyFile
+    from orthod.study.sensitivity import StudyFile
 
     return StudyFile
 

@@ -1,9 +1,9 @@
 """How a line of G-code is read: comments, checksums, words, and the tables of codes.
 
-The tables say, for every G and M code :mod:`orthod.compensation.gcode_rewriter`
+The tables say, for every G and M code :mod:`orthod.machine.gcode_rewriter`
 meets, what it is: a motion, a plane, a modal group member, a code that passes
 through unchanged, or one refused with the reason (see
-:mod:`orthod.compensation.gcode` for why each refusal).
+:mod:`orthod.machine.gcode` for why each refusal).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """G2/G3 arcs as points along them: the centre of an R arc, the sweep, the chords.
 
 Pure geometry in the program's true frame (mm): the rewriter
-(:mod:`orthod.compensation.gcode_rewriter`) resolves units, offsets and the
+(:mod:`orthod.machine.gcode_rewriter`) resolves units, offsets and the
 plane before, and commands and writes the points after. What cannot be an arc
 raises :class:`ArcError`, which the rewriter turns into a refusal naming the
 line.

@@ -18,8 +18,8 @@ from typing import Any
 
 from drivers.base import Bench
 from drivers.errors import DeviceError
-from orthod.bench_access import read_bench
-from orthod.live import SensorRange
+from orthod.campaign.bench_access import read_bench
+from orthod.campaign.live import SensorRange
 
 MAX_HZ = 20.0
 #: after a failed reading, wait this long before the next one (s)
@@ -153,8 +153,9 @@ def watch(
 def watch_command(bench_file: Path, hz: float, count: int, wire_log: Path | None) -> int:
     """``orthod devices watch``; the exit code."""
 
-    from orthod.cli_devices import _err, _open
-    from orthod.live import sensor_ranges
+    from orthod.campaign.live import sensor_ranges
+    from orthod.cli.bench_session import err as _err
+    from orthod.cli.bench_session import open_locked as _open
 
     if not (0 < hz <= MAX_HZ):
         _err(f"error: --hz {hz:g}: expected a rate above 0 and at most {MAX_HZ:g} readings/s")

@@ -24,10 +24,10 @@ import numpy as np
 
 from drivers.base import Bench, DisplacementSensors, Stage, vec3
 from drivers.errors import DeviceError
+from orthod.campaign.plan import Plan, PlannedPoint, approach_point, read_spacing_s
+from orthod.campaign.positioning import Positioner
 from orthod.config import CampaignConfig
 from orthod.errors import RunAborted
-from orthod.plan import Plan, PlannedPoint, approach_point, read_spacing_s
-from orthod.positioning import Positioner
 from orthod.store import RunStore, Sample
 
 

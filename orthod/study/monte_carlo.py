@@ -11,7 +11,7 @@ from a campaign file and its simulated bench (``bench:`` only the bench);
 keys given in the study override them, mapping by mapping.
 
 Each simulated campaign runs that plan on the bench
-(:mod:`orthod.study_campaigns`: the physics of :mod:`sim_backends.bench`
+(:mod:`orthod.study.campaigns`: the physics of :mod:`sim_backends.bench`
 and the sequencing of ``orthod run``, vectorised over campaigns) and is
 analysed by the vectorised estimator exactly as ``orthod run`` analyses a
 run (rejection, scale calibration, drift and reversals on two passes,
@@ -31,6 +31,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from drivers.base import AXES
+from orthod.campaign.plan import Plan, check_campaign
 from orthod.config import (
     AcquisitionConfig,
     AnalysisConfig,
@@ -43,8 +44,7 @@ from orthod.estimate.angles import pairs
 from orthod.estimate.batch import analyze_batch
 from orthod.estimate.drift import fit_drift, predicted_drift_bias
 from orthod.estimate.uncertainty import TypeB, angle_jacobian, closed_form, noise_covariance
-from orthod.plan import Plan, check_campaign
-from orthod.study_campaigns import CampaignDraws, SimulatedCampaigns, simulate_campaigns
+from orthod.study.campaigns import CampaignDraws, SimulatedCampaigns, simulate_campaigns
 from sim_backends.config import SimConfig
 
 

@@ -17,8 +17,22 @@ import numpy as np
 
 from drivers.base import Bench
 from drivers.errors import DeviceError, SensorOutOfRange
-from orthod.bench_access import open_bench
-from orthod.compensation.transform import RunCompensation
+from orthod.campaign.bench_access import open_bench
+from orthod.campaign.plan import (
+    Plan,
+    check_campaign,
+    check_resolvable,
+    check_sensor_ranges,
+    work_centre,
+)
+from orthod.campaign.reanalysis import (
+    APPLIED_FILE,
+    CAMPAIGN_FILE,
+    read_applied,
+    read_run_campaign,
+    same_campaign,
+)
+from orthod.campaign.sequencer import Progress, RunControl, Sequencer
 from orthod.config import (
     BenchConfig,
     LoadedCampaign,
@@ -28,15 +42,7 @@ from orthod.config import (
 from orthod.errors import EstimationError, RunFailed, StorageError, UserInputError
 from orthod.estimate.analysis import analyze
 from orthod.locks import BenchLock, bench_keys, lock_bench
-from orthod.plan import Plan, check_campaign, check_resolvable, check_sensor_ranges, work_centre
-from orthod.reanalysis import (
-    APPLIED_FILE,
-    CAMPAIGN_FILE,
-    read_applied,
-    read_run_campaign,
-    same_campaign,
-)
-from orthod.sequencer import Progress, RunControl, Sequencer
+from orthod.machine.transform import RunCompensation
 from orthod.store import (
     RunStore,
     Sample,
@@ -261,7 +267,7 @@ def _prepare_hardware(
     pre-flight, or a campaign the controller cannot follow, is a setup error
     (UserInputError, exit 2). Returns (status, reason) when the run ends here.
     """
-    from orthod.stage_limits import check_stage_limits, limits_of_stage
+    from orthod.campaign.stage_limits import check_stage_limits, limits_of_stage
 
     try:
         if control.aborted:

@@ -1,11 +1,11 @@
 """The G-code rewriter: one program's modal state, and each motion commanded as o + C·(r − o).
 
-:class:`Rewriter` reads a program line by line (:mod:`orthod.compensation.gcode_syntax`
+:class:`Rewriter` reads a program line by line (:mod:`orthod.machine.gcode_syntax`
 splits the words), applies units, distance modes, G92 offsets and the plane
 to find each end point r in mm, refuses what it cannot rewrite safely, and
 writes the stage command with F scaled for the true tool speed; arcs become
-chords (:mod:`orthod.compensation.gcode_arcs`). What passes and what is
-refused, and why: :mod:`orthod.compensation.gcode`.
+chords (:mod:`orthod.machine.gcode_arcs`). What passes and what is
+refused, and why: :mod:`orthod.machine.gcode`.
 """
 
 from __future__ import annotations
@@ -18,8 +18,9 @@ import numpy as np
 
 from drivers.base import TRAVEL_TOLERANCE_MM, outside_travel
 from orthod import __version__
-from orthod.compensation.gcode_arcs import ArcError, arc_points, radius_centre
-from orthod.compensation.gcode_syntax import (
+from orthod.errors import UserInputError
+from orthod.machine.gcode_arcs import ArcError, arc_points, radius_centre
+from orthod.machine.gcode_syntax import (
     AFTER_MOTION_M,
     GROUPS,
     MOTION,
@@ -31,8 +32,7 @@ from orthod.compensation.gcode_syntax import (
     split_comments,
     strip_checksum,
 )
-from orthod.compensation.transform import RunCompensation
-from orthod.errors import UserInputError
+from orthod.machine.transform import RunCompensation
 
 INCH_MM = 25.4
 

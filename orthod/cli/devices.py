@@ -18,12 +18,11 @@ is stopped first).
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import signal
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -31,7 +30,9 @@ import typer
 
 from drivers.base import Bench
 from drivers.errors import DeviceError, TravelLimitError
-from orthod.bench_access import read_bench
+from orthod.campaign.bench_access import read_bench
+from orthod.cli.bench_session import err as _err
+from orthod.cli.bench_session import open_locked as _open
 
 devices_app = typer.Typer(
     name="devices",
@@ -46,41 +47,6 @@ JsonOpt = Annotated[bool, typer.Option("--json", help="print the readings as JSO
 WireLogOpt = Annotated[
     Path | None, typer.Option("--wire-log", help="record every bus frame in hex to FILE")
 ]
-
-
-def _err(msg: str) -> None:
-    typer.echo(msg, err=True)
-
-
-@contextlib.contextmanager
-def _open(bench_file: Path, wire_log: Path | None) -> Iterator[Bench]:
-    """The bench, loaded, locked and opened; closed and unlocked at the end.
-
-    Bad files exit 2; a bench another orthod process owns (a run, a daemon)
-    exits 1 naming it, before anything is sent (a reading transmits on the
-    lines it would share); unopenable hardware exits 1.
-    """
-    from orthod.bench_access import open_bench
-    from orthod.config import load_bench
-    from orthod.errors import OrthodError
-    from orthod.locks import bench_keys, lock_bench
-
-    try:
-        cfg = load_bench(bench_file)
-        lock = lock_bench(cfg.name, bench_keys(cfg, bench_file, None))
-    except OrthodError as exc:
-        _err(f"error: {exc}")
-        raise typer.Exit(exc.exit_code) from None
-    with lock:
-        try:
-            bench = open_bench(cfg, wire_log=str(wire_log) if wire_log else None)
-        except DeviceError as exc:
-            _err(f"error: {exc}")
-            raise typer.Exit(1) from None
-        try:
-            yield bench
-        finally:
-            bench.close()
 
 
 def _fmt(value: float | None) -> str:
@@ -228,7 +194,7 @@ def watch_cmd(
     wire_log: WireLogOpt = None,
 ) -> None:
     """Live readings refreshed in place until Ctrl-C (nothing moves; the stage is not touched)."""
-    from orthod.cli_watch import watch_command
+    from orthod.cli.watch import watch_command
 
     code = watch_command(bench_file, hz, count, wire_log)
     if code:

@@ -20,8 +20,8 @@ def export(
     ] = 100.0,
 ) -> None:
     """Print the run's compensation in a controller's own terms, with its residual."""
-    from orthod.compensation.export import export_text
-    from orthod.compensation.transform import load_compensation
+    from orthod.machine.export import export_text
+    from orthod.machine.transform import load_compensation
 
     typer.echo(export_text(load_compensation(run_dir), fmt, square_mm), nl=False)
 
@@ -53,8 +53,8 @@ def compensate(
     """Rewrite a G-code program so the tool follows the programmed path in O-XGH."""
     import sys
 
-    from orthod.compensation.gcode import rewrite_file
-    from orthod.compensation.transform import load_compensation
+    from orthod.machine.gcode import rewrite_file
+    from orthod.machine.transform import load_compensation
 
     comp = load_compensation(run_dir)
     o = _triple(origin, "--origin") if origin is not None else (0.0, 0.0, 0.0)

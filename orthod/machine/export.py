@@ -28,7 +28,8 @@ from collections.abc import Callable
 import numpy as np
 
 from orthod import __version__
-from orthod.compensation.transform import (
+from orthod.errors import UserInputError
+from orthod.machine.transform import (
     PAIRS,
     RunCompensation,
     calc_skew_factor,
@@ -36,7 +37,6 @@ from orthod.compensation.transform import (
     skew_transform,
     virtual_square,
 )
-from orthod.errors import UserInputError
 
 FORMATS = ("klipper", "marlin", "rrf", "matrix")
 
@@ -162,7 +162,7 @@ def rrf(comp: RunCompensation, square_mm: float) -> str:
 def matrix(comp: RunCompensation) -> str:
     f = comp.factors()
     doc = {
-        "schema": "orthod.compensation/1",
+        "schema": "orthod.machine/1",
         "run": comp.run,
         "source": str(comp.source),
         "frame": "O-XGH (docs/reference.md §3): command q = o + C·(r − o); true position = M·q",

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.base import AXES, Stage, Vec3
+from orthod.campaign.plan import Plan
 from orthod.config import BenchConfig, CampaignConfig
-from orthod.plan import Plan
 
 Box = dict[str, tuple[float, float]]
 
@@ -126,7 +126,7 @@ def check_controller(campaign: CampaignConfig, plan: Plan, bench: BenchConfig) -
     its port gently; nothing moves, unlocks or resets) and add what it forbids to
     ``plan``. An unreachable controller is a note: ``run`` checks again."""
     from drivers.errors import DeviceError
-    from orthod.bench_access import open_bench
+    from orthod.campaign.bench_access import open_bench
 
     try:
         with open_bench(bench) as hw:

@@ -75,7 +75,7 @@ def simulate(
     json_out: bool = typer.Option(False, "--json", help="print the results as JSON"),
 ) -> None:
     """Run a simulation study: sensitivity (paper Tables 2–3) or monte-carlo."""
-    from orthod.study import load_study, run_study
+    from orthod.study.sensitivity import load_study, run_study
 
     try:
         result = run_study(load_study(study))

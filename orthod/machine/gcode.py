@@ -51,10 +51,10 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import IO
 
-from orthod.compensation.gcode_rewriter import GcodeRefused, Rewriter, RewriteStats
-from orthod.compensation.gcode_syntax import split_comments
-from orthod.compensation.transform import RunCompensation
 from orthod.errors import UserInputError
+from orthod.machine.gcode_rewriter import GcodeRefused, Rewriter, RewriteStats
+from orthod.machine.gcode_syntax import split_comments
+from orthod.machine.transform import RunCompensation
 
 __all__ = [
     "GcodeRefused",

@@ -21,7 +21,7 @@ the trajectory directions; ``calibrated`` repeats the fit with the
 encoder-referenced scale calibration, the known travel step × n along each
 trajectory standing for the encoder.
 
-``monte-carlo`` (:mod:`orthod.study_monte_carlo`) runs a campaign many
+``monte-carlo`` (:mod:`orthod.study.monte_carlo`) runs a campaign many
 times on a simulated bench given by its own ``SimConfig`` and analyses every
 run as ``orthod run`` would: bias, spread and 95 % error of each angle and
 the coverage of the reported expanded uncertainty.
@@ -40,7 +40,7 @@ from orthod.errors import ConfigError
 from orthod.estimate.analysis import TrajectorySamples, analyze
 from orthod.estimate.angles import pairs
 from orthod.estimate.batch import angles_between
-from orthod.study_monte_carlo import MonteCarloStudy, campaign_errors, run_monte_carlo, summarize
+from orthod.study.monte_carlo import MonteCarloStudy, campaign_errors, run_monte_carlo, summarize
 from sim_backends.bench import rotation_matrix
 
 __all__ = [

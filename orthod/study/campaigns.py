@@ -2,9 +2,9 @@
 
 The bench is a :class:`sim_backends.config.SimConfig` — the ``sim:`` mapping
 of a bench file, every key of it — and the campaign a
-:class:`orthod.config.CampaignConfig` planned by :func:`orthod.plan.build_plan`.
+:class:`orthod.config.CampaignConfig` planned by :func:`orthod.campaign.plan.build_plan`.
 What one in-process run does (:class:`sim_backends.bench.BenchModel` driven by
-:class:`orthod.sequencer.Sequencer` through :class:`orthod.positioning.Positioner`)
+:class:`orthod.campaign.sequencer.Sequencer` through :class:`orthod.campaign.positioning.Positioner`)
 is done here for B campaigns in parallel, vectorised over the leading axis:
 
 - Geometry from a :class:`BenchModel` of the same config: stage axes (true
@@ -40,9 +40,9 @@ import numpy as np
 
 from drivers.analog import preset_scale, volts_step
 from drivers.base import AXES
+from orthod.campaign.plan import Plan, PlannedTrajectory, read_spacing_s, work_centre
 from orthod.config import CampaignConfig
 from orthod.estimate.batch import angles_between
-from orthod.plan import Plan, PlannedTrajectory, read_spacing_s, work_centre
 from sim_backends.bench import BenchModel, rotation_matrices, tilted
 from sim_backends.config import SimConfig
 
