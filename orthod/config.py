@@ -227,8 +227,68 @@ class Trajectory(_Strict):
         description="a stage axis, or [dx, dy, dz] in stage coordinates (virtual)"
     )
     start_mm: BoundedVec3 | None = Field(None, description="default: the previous trajectory's")
-    step_mm: float = Field(gt=0, le=1000.0)
-    points: int = Field(ge=3, le=MAX_POINTS_PER_TRAJECTORY, description="at least 3 to fit a line")
+    step_mm: float | None = Field(None, gt=0, le=1000.0, description="spacing of the points, mm")
+    points: int | None = Field(
+        None, ge=3, le=MAX_POINTS_PER_TRAJECTORY, description="at least 3 to fit a line"
+    )
+    positions_mm: list[Annotated[float, Field(ge=0, le=MAX_COORD_MM)]] | None = Field(
+        None,
+        min_length=3,
+        max_length=MAX_POINTS_PER_TRAJECTORY,
+        description="instead of step_mm + points: each point's distance from start_mm "
+        "along the direction, mm, increasing (at least 3)",
+    )
+
+    @model_validator(mode="after")
+    def _spacing(self) -> Trajectory:
+        """Either a uniform grid (step_mm + points) or an explicit list (positions_mm)."""
+        if self.positions_mm is not None:
+            if self.step_mm is not None or self.points is not None:
+                given = " and ".join(
+                    k for k in ("step_mm", "points") if getattr(self, k) is not None
+                )
+                raise ValueError(
+                    f"give either step_mm and points, or positions_mm, not both "
+                    f"(trajectory {self.name!r} also gives {given})"
+                )
+            pos = self.positions_mm
+            for i in range(1, len(pos)):
+                if not pos[i] > pos[i - 1]:
+                    raise ValueError(
+                        f"positions_mm must increase: positions_mm[{i}] = {pos[i]:g} is not "
+                        f"greater than positions_mm[{i - 1}] = {pos[i - 1]:g} "
+                        f"(trajectory {self.name!r})"
+                    )
+            return self
+        missing = [k for k in ("step_mm", "points") if getattr(self, k) is None]
+        if missing:
+            raise ValueError(
+                f"trajectory {self.name!r} needs step_mm and points, or positions_mm "
+                f"(missing: {', '.join(missing)})"
+            )
+        return self
+
+    @property
+    def offsets_mm(self) -> tuple[float, ...]:
+        """Each point's distance from the start along the direction, mm (increasing)."""
+        if self.positions_mm is not None:
+            return tuple(float(v) for v in self.positions_mm)
+        assert self.step_mm is not None and self.points is not None  # _spacing
+        return tuple(k * self.step_mm for k in range(self.points))
+
+    @property
+    def n_points(self) -> int:
+        """How many points the trajectory has."""
+        if self.positions_mm is not None:
+            return len(self.positions_mm)
+        assert self.points is not None  # _spacing
+        return self.points
+
+    @property
+    def span_mm(self) -> float:
+        """Distance from the first point to the last, mm."""
+        off = self.offsets_mm
+        return off[-1] - off[0]
 
     @field_validator("direction")
     @classmethod
@@ -296,7 +356,7 @@ class CampaignConfig(_Strict):
     def _trajectories(self) -> CampaignConfig:
         if self.trajectories[0].start_mm is None:
             raise ValueError("trajectories[0].start_mm is required on the first trajectory")
-        total = sum(t.points for t in self.trajectories)
+        total = sum(t.n_points for t in self.trajectories)
         if total > MAX_TOTAL_POINTS:
             raise ValueError(
                 f"{total} points in all: more than the limit of {MAX_TOTAL_POINTS} per campaign"
@@ -333,6 +393,18 @@ class CampaignConfig(_Strict):
 # -- loading -------------------------------------------------------------------
 # Reading and error naming live in orthod.settings_files (read_yaml,
 # validation_problems, format_loc stay importable from here).
+
+
+def trajectory_point_count(trajectory: Any) -> int:
+    """Points of a trajectory given as a mapping (a stored campaign.yaml's), 0 if unreadable:
+    ``len(positions_mm)``, else ``points``."""
+    try:
+        positions = trajectory.get("positions_mm")
+        if positions is not None:
+            return len(positions)
+        return int(trajectory["points"])
+    except (AttributeError, KeyError, TypeError, ValueError):
+        return 0
 
 
 def load_analysis(path: str | Path) -> AnalysisConfig:

@@ -46,8 +46,8 @@ def acquire(
             AXIS_DIRECTIONS[t.direction] if isinstance(t.direction, str) else t.unit_direction
         )
         cmd, enc, mean, sd = [], [], [], []
-        for i in range(t.points):
-            target = np.asarray(start) + i * t.step_mm * d
+        for off in t.offsets_mm:
+            target = np.asarray(start) + off * d
             bench.stage.move_to(tuple(target))
             bench.clock.sleep(acq.settle_s)
             reads = []
@@ -63,12 +63,12 @@ def acquire(
         trajs.append(
             TrajectorySamples(
                 name=t.name,
-                index=np.arange(t.points),
+                index=np.arange(t.n_points),
                 cmd=np.array(cmd),
                 enc=np.array(enc),
                 s=np.array(mean),
                 s_sd=np.array(sd),
-                n=np.full(t.points, acq.samples_per_point),
+                n=np.full(t.n_points, acq.samples_per_point),
             )
         )
     # a beam reads its face's displacement divided by cos(beam, face normal)

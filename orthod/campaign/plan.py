@@ -2,7 +2,8 @@
 
 The plan lists, per trajectory, its approach point (``approach_mm`` behind
 the first point along the travel, to take up backlash) and its N points
-(start + k·step·direction, stage coordinates, mm); with ``passes: 2`` also
+(start + d_k·direction with d_k = k·step_mm or positions_mm[k]; stage
+coordinates, mm); with ``passes: 2`` also
 its reversal point (``approach_mm`` beyond the last point, where the return
 takes up backlash the other way) and the same N points in reverse order,
 pass 1. ``check`` tests each against the stage travel and the sensors'
@@ -114,13 +115,13 @@ def build_plan(campaign: CampaignConfig, command_for: CommandFor | None = None) 
     approach = acq.approach_mm
     for traj, start in zip(campaign.trajectories, campaign.starts(), strict=True):
         d = np.asarray(traj.unit_direction)
-        targets = np.asarray(start) + np.outer(np.arange(traj.points) * traj.step_mm, d)
+        targets = np.asarray(start) + np.outer(np.asarray(traj.offsets_mm), d)
         if command_for is not None:
             targets = command_for(targets)
             span = targets[-1] - targets[0]
             d = span / np.linalg.norm(span) if np.linalg.norm(span) > 0 else d
         direction = vec3(d)
-        pts = [PlannedPoint(traj.name, k, vec3(targets[k])) for k in range(traj.points)]
+        pts = [PlannedPoint(traj.name, k, vec3(targets[k])) for k in range(traj.n_points)]
         appr = (
             approach_point(traj.name, pts[0].target, direction, approach) if approach > 0 else None
         )
@@ -187,7 +188,7 @@ def problem_path(campaign: CampaignConfig, problem: str) -> tuple[str, tuple]:
 
     A problem at a trajectory's first point or approach point comes from the
     start it uses (its own ``start_mm``, or the one it inherits); one further
-    along, from its ``step_mm`` × ``points`` and direction.
+    along, from its ``step_mm`` × ``points`` (or ``positions_mm``) and direction.
     """
     for i, t in enumerate(campaign.trajectories):
         if not problem.startswith(f"trajectory {t.name!r} "):
@@ -272,13 +273,13 @@ def check_resolvable(campaign: CampaignConfig, bench: BenchConfig) -> list[str]:
     need = MIN_TRAVEL_OVER_RESOLUTION * floor
     out = []
     for t in campaign.trajectories:
-        travel = t.step_mm * (t.points - 1)
+        travel = t.span_mm
         if travel < need:
             what = "noise" if noise >= bench.sensor_resolution_mm() else "resolution"
             out.append(
                 f"trajectory {t.name!r} travels {travel:.4g} mm, less than "
                 f"{MIN_TRAVEL_OVER_RESOLUTION:g}× the readings' {what} ({floor:.3g} mm = "
-                f"{need:.3g} mm): no verdict could be trusted; use a longer step_mm × points"
+                f"{need:.3g} mm): no verdict could be trusted; use a longer step_mm × points (or positions_mm)"
             )
     return out
 

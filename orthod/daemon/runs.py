@@ -16,6 +16,7 @@ from typing import Literal
 
 import yaml
 
+from orthod.config import trajectory_point_count
 from orthod.store import read_events
 
 INTERRUPTED_REASON = "interrupted: the daemon stopped during the run; resume it"
@@ -70,9 +71,9 @@ def count_sample_rows(samples_csv: Path) -> int:
 
 
 def planned_points(campaign: dict) -> int:
-    """Total points of a campaign mapping (its trajectories' ``points``)."""
+    """Total points of a campaign mapping (its trajectories' ``points`` or ``positions_mm``)."""
     try:
-        return sum(int(t["points"]) for t in campaign["trajectories"])
+        return sum(trajectory_point_count(t) for t in campaign["trajectories"])
     except (KeyError, TypeError, ValueError):
         return 0
 

@@ -368,6 +368,8 @@ def load_run(run_dir: Path) -> RunData:
 
 def complete_trajectories(campaign: dict, samples: list[Sample]) -> list[str]:
     """Names of the trajectories that have every planned point (all passes)."""
+    from orthod.config import trajectory_point_count
+
     passes = int((campaign.get("acquisition") or {}).get("passes", 1) or 1)
     count: dict[str, int] = {}
     for s in samples:
@@ -375,7 +377,7 @@ def complete_trajectories(campaign: dict, samples: list[Sample]) -> list[str]:
     out = []
     for t in campaign.get("trajectories") or []:
         try:
-            name, planned = str(t["name"]), int(t["points"]) * passes
+            name, planned = str(t["name"]), trajectory_point_count(t) * passes
         except (KeyError, TypeError, ValueError):
             continue
         if count.get(name, 0) >= planned:

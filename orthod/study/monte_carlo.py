@@ -155,8 +155,8 @@ class MonteCarloStudy(_Strict):
         for i in todo:
             t = trajs[i]
             if t.start_mm is None:
-                span = t.step_mm * (t.points - 1)
-                start = centre - 0.5 * span * np.asarray(t.unit_direction)
+                off = t.offsets_mm
+                start = centre - 0.5 * (off[0] + off[-1]) * np.asarray(t.unit_direction)
                 trajs[i] = t.model_copy(update={"start_mm": tuple(float(v) for v in start)})
         return CampaignConfig(
             name="monte-carlo",
