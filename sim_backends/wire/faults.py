@@ -74,6 +74,18 @@ class GrblFaults(LinkFaults):
     )
 
 
+class KlipperFaults(_Strict):
+    """The Klipper host behind Moonraker: a shutdown in the middle of a move."""
+
+    shutdown_at_move: int | None = Field(
+        None, ge=1, description="the n-th queued move (1-based) ends half-way in a shutdown"
+    )
+    shutdown_message: str = Field(
+        "MCU 'mcu' shutdown: Timer too close",
+        description="the shutdown's reason, as Klipper reports an MCU fault",
+    )
+
+
 class WireFaults(_Strict):
     """Fault injection of every wire-level simulator of one bench."""
 
@@ -82,6 +94,7 @@ class WireFaults(_Strict):
     encoders: ModbusFaults = Field(default_factory=ModbusFaults)
     dro: LinkFaults = Field(default_factory=LinkFaults)
     grbl: GrblFaults = Field(default_factory=GrblFaults)
+    klipper: KlipperFaults = Field(default_factory=KlipperFaults)
 
 
 class FaultDice:
