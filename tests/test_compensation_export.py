@@ -156,7 +156,15 @@ def test_the_demo_run_exports_with_uncertainties(tmp_path, cli, demo_run):
         code, out, err = cli("export", str(demo_run), "--format", fmt)
         assert code == 0, err
         assert out.count("(U, k = 2)") >= 3, out
-        assert printed_residual_um(out) < 1.0
+        if fmt == "marlin":
+            # the printed residual counts Marlin's uncorrected MIN_POS + 1 band;
+            # outside it the transform is as good as Klipper's
+            m = re.search(r"\(([0-9.]+) µm outside it\)", out)
+            assert m, out
+            assert float(m.group(1)) < 1.0
+            assert printed_residual_um(out) > 10.0
+        else:
+            assert printed_residual_um(out) < 1.0
 
 
 @pytest.mark.parametrize(

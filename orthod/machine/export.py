@@ -17,6 +17,21 @@ Sign conventions, from each firmware's documentation:
   positive means the pair's angle is obtuse) and moves user → machine by
   x += tanXY·y + tanXZ·z, y += tanYZ·z. So tanXY = −xy, tanYZ = −yz, and
   tanXZ = −(xz − xy·yz): RRF has no cross term, so orthod folds it into Z.
+
+Each firmware's limits, said in the export's own output (and, where they
+cost accuracy, counted in its residual):
+
+- Marlin's ``skew()`` (planner.h) corrects a point only when x ∈ [X_MIN_POS + 1,
+  X_MAX_POS] and y ∈ [Y_MIN_POS + 1, Y_MAX_POS], and only when the corrected
+  x, y stay within [MIN_POS, MAX_POS]; elsewhere the point goes uncorrected.
+  With MIN_POS/MAX_POS = the run's travel the residual is that of
+  :func:`marlin_skew` (the band included). J and K are used only with
+  ``SKEW_CORRECTION_FOR_Z`` (Configuration.h; without it Marlin keeps XZ and
+  YZ at 0): the export says what that costs. M852's I/J/K are ratios but
+  Marlin takes them through its unit conversion as lengths, so the export
+  says ``G21`` first.
+- RRF ≥ 3.2's ``M556 P1`` puts the XY correction on Y instead of X and stays
+  until changed: the export says ``P0`` (the convention above).
 """
 
 from __future__ import annotations
@@ -24,6 +39,7 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Callable
+from itertools import product
 
 import numpy as np
 
@@ -115,16 +131,85 @@ def klipper(comp: RunCompensation, square_mm: float) -> str:
     return "\n".join(out) + "\n"
 
 
+#: Marlin's skew() leaves x < X_MIN_POS + 1 and y < Y_MIN_POS + 1 uncorrected (mm)
+MARLIN_BAND_MM = 1.0
+
+
+def marlin_skew(
+    factors: dict[str, float], r: np.ndarray, travel_mm: dict[str, tuple[float, float]]
+) -> np.ndarray:
+    """What Marlin's ``skew()`` (planner.h, SKEW_CORRECTION) does to target(s) r (mm),
+    with X/Y_MIN_POS and X/Y_MAX_POS = ``travel_mm``: the transform of
+    :func:`~orthod.machine.transform.skew_transform` where x ≥ MIN_POS + 1 and
+    y ≥ MIN_POS + 1 (both ≤ MAX_POS) and the result stays within [MIN_POS,
+    MAX_POS]; the point unchanged elsewhere."""
+    r = np.atleast_2d(np.asarray(r, dtype=float))
+    (x0, x1), (y0, y1) = travel_mm["x"], travel_mm["y"]
+    s = skew_transform(factors, r)
+    inside = (
+        (r[:, 0] >= x0 + MARLIN_BAND_MM)
+        & (r[:, 0] <= x1)
+        & (r[:, 1] >= y0 + MARLIN_BAND_MM)
+        & (r[:, 1] <= y1)
+        & (s[:, 0] >= x0)
+        & (s[:, 0] <= x1)
+        & (s[:, 1] >= y0)
+        & (s[:, 1] <= y1)
+    )
+    return np.where(inside[:, None], s, r)
+
+
+def _marlin_points(travel_mm: dict[str, tuple[float, float]]) -> np.ndarray:
+    """Where Marlin's piecewise transform is worst over the travel: a 21-point grid
+    per axis plus both sides of the MIN_POS + 1 band edges (on each piece the
+    error is linear, so its largest value is at a piece's corners)."""
+    axes = []
+    for a in "xyz":
+        lo, hi = travel_mm[a]
+        ticks = set(np.linspace(lo, hi, 21).tolist())
+        if a in "xy":
+            edge = lo + MARLIN_BAND_MM
+            ticks |= {v for v in (np.nextafter(edge, lo), edge) if lo <= v <= hi}
+        axes.append(sorted(ticks))
+    return np.array(list(product(*axes)), dtype=float)
+
+
 def marlin(comp: RunCompensation) -> str:
     f = comp.factors()
     printed = {p: float(f"{getattr(f, p):.9f}") for p in PAIRS}
-    residual = comp.residual_um(lambda r: skew_transform(printed, r))
+    travel = comp.travel_mm
+    if travel is None:
+        comp.travel_corners()  # raises the error naming the missing travel
+        raise AssertionError("unreachable")
+    points = _marlin_points(dict(travel))
+
+    def worst_um(factors: dict[str, float]) -> float:
+        diff = marlin_skew(factors, points, dict(travel)) - comp.command_for(points)
+        return float(np.max(np.linalg.norm(diff, axis=1)) * 1000.0)
+
+    plain = comp.residual_um(lambda r: skew_transform(printed, r))
+    residual = worst_um(printed)
+    without_z = worst_um({**printed, "xz": 0.0, "yz": 0.0})
+    (x0, _), (y0, _) = travel["x"], travel["y"]
     out = _header(comp, ";", "Marlin skew correction (M852)")
     out += _factor_lines(comp, ";")
-    out.append(_residual_line(comp, ";", residual))
+    out.append(
+        _residual_line(comp, ";", residual)
+        + f", Marlin's uncorrected band included ({plain:.3f} µm outside it)"
+    )
     out += [
+        "; Marlin's limits (planner.h, skew()): with X_MIN_POS, Y_MIN_POS = the travel's",
+        f"; minimum ({x0:g}, {y0:g}) mm, points with x < {x0 + MARLIN_BAND_MM:g} mm or "
+        f"y < {y0 + MARLIN_BAND_MM:g} mm (MIN_POS + 1),",
+        "; or whose corrected x, y would leave [MIN_POS, MAX_POS], are NOT corrected (counted",
+        "; in the residual above).",
+        "; Keep the work above MIN_POS + 1 mm in X and Y, or set X_MIN_POS/Y_MIN_POS 1 mm lower.",
         "; needs SKEW_CORRECTION and SKEW_CORRECTION_GCODE in Configuration.h; J and K (XZ, YZ)",
-        "; need SKEW_CORRECTION_FOR_Z as well, and M500 needs EEPROM_SETTINGS",
+        "; are silently ignored without SKEW_CORRECTION_FOR_Z: then the residual is "
+        f"{without_z:.3f} µm.",
+        "; M500 needs EEPROM_SETTINGS. G21 first: Marlin reads M852's values as lengths, and",
+        "; under G20 (inches) they would be scaled by 25.4.",
+        "G21",
         f"M852 I{printed['xy']:.9f} J{printed['xz']:.9f} K{printed['yz']:.9f}",
         "M500",
     ]
@@ -154,8 +239,12 @@ def rrf(comp: RunCompensation, square_mm: float) -> str:
         pm = "(uncertainty not available)" if unc is None else f"± {unc[1]:.6f} mm (U, k = 2)"
         out.append(f";   {key} ({pair}) = {printed[key]:+.6f} mm {pm}")
     out.append(_residual_line(comp, ";", residual))
+    out.append(
+        "; P0: the XY correction on X, as computed here (RRF 3.2 and later keep an earlier M556 P1,"
+    )
+    out.append("; which puts it on Y, until told otherwise; earlier versions ignore P)")
     out.append("; put it in config.g (after M669 / the axis setup)")
-    out.append(f"M556 S{s:g} X{printed['X']:.6f} Y{printed['Y']:.6f} Z{printed['Z']:.6f}")
+    out.append(f"M556 S{s:g} X{printed['X']:.6f} Y{printed['Y']:.6f} Z{printed['Z']:.6f} P0")
     return "\n".join(out) + "\n"
 
 

@@ -28,12 +28,21 @@ knowledge the program does not carry:
 - axes other than X, Y, Z in a move (A, B, C, U, V, W, E): for a 3-D
   printer's extruder use the firmware's own skew correction (``orthod export``);
 - a feed move (G1/G2/G3), a relative move or a G92 while an axis it needs has
-  no known position (at the start, after G28, a GRBL ``$`` command or an
-  extended command). A rapid G0 that names only axes whose command is known
-  (Z alone, then Y and Z, …) passes: C is upper triangular, so the Z command
-  depends on z only;
-- an arc whose end point is off its circle by more than 0.005 mm and 0.1 %
-  (GRBL's rule), an R arc whose chord is longer than 2R;
+  no known position: at the start, and after anything whose effect on the
+  position orthod cannot know — G28/G30, G29, a GRBL ``$`` command, a named
+  (Klipper/RRF) command, a subprogram or macro call (M98, M99, G65, an
+  O-word, M24/M32 starting an SD file); the refusal names the line that lost
+  the position. An absolute move naming X, Y and Z makes it known again. A
+  rapid G0 that names only axes whose command is known (Z alone, then Y and
+  Z, …) passes: C is upper triangular, so the Z command depends on z only,
+  Y's on y and z; and every known axis whose command changes is commanded
+  with it (``G0 Z10 / G0 Y20 / G0 Z40`` writes Y again with the Z40);
+- G66/G66.1 (a modal macro call);
+- F ≤ 0 (GRBL: error:4 negative value, error:22 at F0);
+- an arc with both R and I/J/K (GRBL: error:36, unused words); an arc whose
+  end point is off its circle by GRBL's rule (gcode.c: more than 0.005 mm and
+  either 0.5 mm or 0.1 % of the radius; error:33); an R arc whose chord is
+  longer than 2R;
 - control flow and expressions (RepRapFirmware meta commands, ``#`` params).
 
 Line numbers and checksums: a line with a ``*checksum`` is verified (a

@@ -18,6 +18,24 @@ class ArcError(ValueError):
     """An arc that cannot be drawn (its reason is the message)."""
 
 
+#: GRBL 1.1's arc end-point rule (gcode.c, gc_execute_line, the offset-mode
+#: arc checks): with Δr = |end radius − start radius| about the centre, an arc is
+#: refused with error:33 ("invalid target") when Δr > 0.005 mm and either
+#: Δr > 0.5 mm or Δr > 0.1 % of the start radius. orthod applies it to every
+#: program it rewrites (whatever the controller): an end that far off its
+#: circle is a mistake in the program, not an arc to draw.
+ARC_END_MIN_MM = 0.005
+ARC_END_MAX_MM = 0.5
+ARC_END_REL = 0.001
+
+
+def end_off_circle(r_start: float, r_end: float) -> bool:
+    """GRBL's rule: is the end (radius ``r_end`` about the centre, mm) too far off
+    the circle through the start (radius ``r_start``)?"""
+    dr = abs(r_end - r_start)
+    return dr > ARC_END_MIN_MM and (dr > ARC_END_MAX_MM or dr > ARC_END_REL * r_start)
+
+
 def radius_centre(
     sa: float, sb: float, ea: float, eb: float, radius: float, clockwise: bool
 ) -> tuple[float, float]:
@@ -55,8 +73,8 @@ def arc_points(
 
     ``plane`` (a, b, normal) axis indices; ``centre`` in (a, b); ``full``: an
     I/J/K arc ending where it starts is a whole circle; ``turns`` the P word.
-    Refused: zero radius, an end point off its circle by more than 0.005 mm
-    and 0.1 % (GRBL's rule), P not a whole number ≥ 1.
+    Refused: zero radius, an end point off its circle by GRBL's rule
+    (:func:`end_off_circle`), P not a whole number ≥ 1.
     """
     ia, ib, inorm = plane
     ca, cb = centre
@@ -66,10 +84,12 @@ def arc_points(
     r1 = math.hypot(ea - ca, eb - cb)
     if r0 < 1e-9:
         raise ArcError("an arc of zero radius")
-    if abs(r1 - r0) > 0.005 and abs(r1 - r0) > 0.001 * r0:
+    if end_off_circle(r0, r1):
         raise ArcError(
             f"the arc's end point is {abs(r1 - r0):.4f} mm off its circle (radius "
-            f"{r0:.4f} mm at the start, {r1:.4f} mm at the end)"
+            f"{r0:.4f} mm at the start, {r1:.4f} mm at the end); GRBL refuses an end "
+            f"more than {ARC_END_MIN_MM:g} mm and either {ARC_END_MAX_MM:g} mm or "
+            f"{ARC_END_REL * 100:g} % of the radius off (error:33)"
         )
     t0 = math.atan2(sb - cb, sa - ca)
     t1 = math.atan2(eb - cb, ea - ca)

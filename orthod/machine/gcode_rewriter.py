@@ -108,6 +108,11 @@ class Rewriter:
         self.feed: float | None = None  # mm/min (or 1/min with G93)
         self.g92 = [0.0, 0.0, 0.0]
         self.pos: list[float | None] = [None, None, None]  # r, mm, machine frame
+        #: the stage command last written per axis (mm; None: never, or lost), so
+        #: a partial G0 re-commands every known axis whose command changes
+        self.q: list[float | None] = [None, None, None]
+        #: why the position is unknown (the line that lost it), for the refusals
+        self.lost_at = "the program's start"
         self.said_numbers = False
         self.stats = RewriteStats()
 
@@ -205,13 +210,15 @@ class Rewriter:
         if not body:
             return [*out_prefix, text if not checksummed else comments]
         try:
-            kind, words, label = read_block(body)
+            kind, words, label, what = read_block(body)
         except ValueError as exc:
             raise self._refuse(line, str(exc)) from None
         if kind == "moves-unseen":
-            # a GRBL $ command (homing, jogging) or a named command (Klipper macro,
-            # RRF): it passes, but may move where orthod cannot follow
-            self.pos = [None, None, None]
+            # a GRBL $ command (homing, jogging), a named command (Klipper macro,
+            # RRF), a subprogram or macro call: it passes, but may move where
+            # orthod cannot follow, so every later move that needs a coordinate
+            # is refused until an absolute move names it again
+            self._lose_position(line, what)
             return [*out_prefix, text]
         if kind == "text":
             return [*out_prefix, text]
@@ -225,6 +232,27 @@ class Rewriter:
         if comments:
             lines[0] = f"{lines[0]} {comments}".strip()
         return [*out_prefix, *lines]
+
+    def _lose_position(self, line: _Line, what: str, axes: str = "XYZ") -> None:
+        """The position of ``axes`` is unknown after ``line`` (``what`` it is)."""
+        for a in axes:
+            i = "XYZ".index(a)
+            self.pos[i] = self.q[i] = None
+        self.lost_at = f"line {line.number} ({what})"
+
+    def _unknown_note(self) -> str:
+        return f"; the position is unknown since {self.lost_at}"
+
+    def _set_feed(self, line: _Line, value: float) -> None:
+        """F in the program's units (or 1/min under G93); a feed must be positive.
+
+        GRBL refuses a negative F (error:4, gcode.c's negative-value check) and
+        moves nothing at F0 (error:22, feed rate undefined); no controller moves
+        along a path at a rate ≤ 0, and the scaled F would be meaningless.
+        """
+        if not value > 0:
+            raise self._refuse(line, f"F{value:g}: a feed rate must be positive (mm/min)")
+        self.feed = value if self.inverse_time else value * self.units
 
     def _fast_linear(self, line: _Line, words: list[tuple[str, str]]) -> list[str] | None:
         """The common line, ``G0/G1 X… Y… Z… F…`` and nothing else, without the
@@ -251,7 +279,7 @@ class Rewriter:
             return None
         self.motion = g
         if feed is not None:
-            self.feed = feed if self.inverse_time else feed * self.units
+            self._set_feed(line, feed)
         return self._linear(line, g, axes, False)
 
     def _execute(self, line: _Line, words: list[tuple[str, str]]) -> list[str]:
@@ -316,7 +344,7 @@ class Rewriter:
                 elif g in ("94", "95"):
                     self.inverse_time = False
                 elif g == "29":
-                    self.pos = [None, None, None]  # bed probing moves on its own
+                    self._lose_position(line, "G29, bed probing moves on its own")
                 passed_g.append(g)
             else:
                 raise self._refuse(line, f"G{g} is not a code orthod knows how to rewrite")
@@ -325,8 +353,7 @@ class Rewriter:
         ]
         after = [f"M{v}" for v in ms if float(v) in AFTER_MOTION_M]
         if "F" in params:
-            f = params.pop("F")
-            self.feed = f if self.inverse_time else f * self.units
+            self._set_feed(line, params.pop("F"))
         axes = {a: params.pop(a) for a in "XYZ" if a in params}
         extra = [a for a in "EABCUVW" if a in params]
         is_arc = (motion if motion is not None else self.motion) in (2, 3) and (
@@ -384,8 +411,9 @@ class Rewriter:
                 if r[i] is None:
                     raise self._refuse(
                         line,
-                        f"a relative move of {a} from a position orthod does not know; start "
-                        "the program with an absolute move naming X, Y and Z",
+                        f"a relative move of {a} from a position orthod does not know "
+                        f"(unknown since {self.lost_at}); make it known with an absolute "
+                        "move naming X, Y and Z first",
                     )
                 r[i] = r[i] + v  # type: ignore[operator]
             else:
@@ -401,7 +429,9 @@ class Rewriter:
             if a in axes:
                 if self.pos[i] is None:
                     raise self._refuse(
-                        line, f"G92 of {a} at a position orthod does not know (no move yet)"
+                        line,
+                        f"G92 of {a} at a position orthod does not know (unknown since "
+                        f"{self.lost_at})",
                     )
                 self.g92[i] = self.pos[i] - axes[a] * self.units  # type: ignore[operator]
 
@@ -418,11 +448,10 @@ class Rewriter:
                     f"compensate; use G{code} without them (or G91 G{code} Z0)",
                 )
             words = " ".join(f"{a}0" for a in named)
-            for a in named:
-                self.pos["XYZ".index(a)] = None
+            self._lose_position(line, f"G{code} homes {', '.join(named)}", "".join(named))
             # the output is absolute: say G91 for this line only
             return [" ".join([*before, f"G91 G{code} {words}"]), "G90"]
-        self.pos = [None, None, None]
+        self._lose_position(line, f"G{code} homes every axis")
         return [" ".join([*before, f"G{code}"])]
 
     def _linear(self, line: _Line, g: int, axes: dict[str, float], machine: bool) -> list[str]:
@@ -434,28 +463,35 @@ class Rewriter:
                 unknown = ", ".join(a for a, v in zip("XYZ", r, strict=True) if v is None)
                 raise self._refuse(
                     line,
-                    f"a feed move from a position orthod does not know ({unknown} not set "
-                    "yet); start the program with an absolute move naming X, Y and Z",
+                    f"a feed move from a position orthod does not know ({unknown} unknown "
+                    f"since {self.lost_at}); make it known with an absolute move naming "
+                    "X, Y and Z first",
                 )
             qp = self._partial_command(line, r, axes)
             self._check_travel(line, qp)
             self.pos = r
+            # every known axis whose command changes is commanded, the named ones
+            # always: C couples Y to Z, so a Z move also moves Y's command
             words = " ".join(
-                f"{a}{self._num(v)}" for a, v in zip("XYZ", qp, strict=True) if v is not None
+                f"{a}{self._num(v)}"
+                for i, (a, v) in enumerate(zip("XYZ", qp, strict=True))
+                if v is not None and (a in axes or self.q[i] is None or v != self.q[i])
             )
+            self.q = qp
             return [f"{prefix}G0 {words}"]
         start = _known(self.pos)
         if g != 0 and start is None:
             unknown = ", ".join(a for a, v in zip("XYZ", self.pos, strict=True) if v is None)
             raise self._refuse(
                 line,
-                f"a feed move from a position orthod does not know ({unknown} not set yet); "
-                "move to an absolute X, Y, Z first (G0)",
+                f"a feed move from a position orthod does not know ({unknown} unknown since "
+                f"{self.lost_at}); move to an absolute X, Y, Z first (G0)",
             )
         rr = (float(r[0]), float(r[1]), float(r[2]))  # type: ignore[arg-type]
         self.pos = list(rr)
         q = self._command(rr)
         self._check_travel(line, q)
+        self.q = list(q)
         feed = None
         if g == 1 and self.feed is not None and start is not None:
             feed = self.feed if self.inverse_time else self.feed * self._speed_ratio(start, rr)
@@ -464,18 +500,21 @@ class Rewriter:
     def _partial_command(
         self, line: _Line, r: list[float | None], axes: dict[str, float]
     ) -> list[float | None]:
-        """The named axes' commands where they depend on known axes only."""
+        """The command of every axis that depends on known positions only (C is
+        upper triangular: Z on z, Y on y and z, X on all three); a named axis
+        whose command needs an unknown position is refused."""
         _, (_, c11, c12), (_, _, c22) = self.c
         _, oy, oz = self.o
         q: list[float | None] = [None, None, None]
-        if "Z" in axes and r[2] is not None:
+        if r[2] is not None:
             q[2] = oz + c22 * (r[2] - oz)
-        if "Y" in axes:
-            if r[1] is None or r[2] is None:
-                raise self._refuse(line, "Y's command needs Z's position, not known yet")
+        if r[1] is not None and r[2] is not None:
             q[1] = oy + c11 * (r[1] - oy) + c12 * (r[2] - oz)
+        since = f"unknown since {self.lost_at}"
+        if "Y" in axes and q[1] is None:
+            raise self._refuse(line, f"Y's command needs Z's position ({since})")
         if "X" in axes:
-            raise self._refuse(line, "X's command needs Y's and Z's positions, not known yet")
+            raise self._refuse(line, f"X's command needs Y's and Z's positions ({since})")
         return q
 
     def _arc(
@@ -484,10 +523,19 @@ class Rewriter:
         s = _known(self.pos)
         if s is None:
             raise self._refuse(
-                line, "an arc from a position orthod does not know; move to X, Y, Z first"
+                line,
+                f"an arc from a position orthod does not know (unknown since "
+                f"{self.lost_at}); move to X, Y, Z first",
             )
         if not any(k in params for k in "IJKR"):
             raise self._refuse(line, "an arc without I, J, K or R")
+        if "R" in params and any(k in params for k in "IJK"):
+            # RS274/NGC: an arc is given either by R or by its centre; GRBL answers
+            # error:36 (the I/J/K words are left unused in radius mode, gcode.c)
+            given = ", ".join(k for k in "IJK" if k in params)
+            raise self._refuse(
+                line, f"an arc with both R and {given}: give either the radius or the centre"
+            )
         end = _known(self._target(line, axes))
         assert end is not None  # known start, so every axis of the end is known
         ia, ib, _ = self.plane
@@ -553,4 +601,5 @@ class Rewriter:
                 for (x, y, z), fr in zip(q.tolist(), feeds.tolist(), strict=True)
             ]
         self.pos = list(end)
+        self.q = [float(v) for v in q[-1]]
         return out

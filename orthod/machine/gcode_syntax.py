@@ -18,6 +18,15 @@ RRF_META = frozenset(
     {"if", "elif", "else", "while", "break", "continue", "var", "set", "global", "echo", "abort"}
 )
 AFTER_MOTION_M = frozenset({0, 1, 2, 30, 60})
+#: M codes that run another program (a subprogram, macro or SD file) whose moves
+#: orthod cannot see: RS274/Fanuc M98 call / M99 return, RepRapFirmware
+#: ``M98 P"file.g"``, Marlin/RRF M24 (start or resume an SD print) and M32
+#: (select and start one)
+CALL_M = frozenset({24, 32, 98, 99})
+#: G codes that call a macro (Fanuc custom macro B G65, non-modal)
+CALL_G = frozenset({"65"})
+#: an O-word (``O100 sub``, ``o<park> call``, ``O1000``): subprogram flow control
+O_WORD = re.compile(r"^[Oo]\s*(?:\d|<)")
 
 MOTION = {"0": 0, "1": 1, "2": 2, "3": 3}
 PLANES = {"17": (0, 1, 2), "18": (2, 0, 1), "19": (1, 2, 0)}  # (a, b, normal) axes
@@ -42,6 +51,7 @@ REFUSED_G = {
     **dict.fromkeys(("7", "8"), "lathe diameter mode"),
     **dict.fromkeys(("17.1", "18.1", "19.1"), "a plane orthod does not know"),
     **dict.fromkeys(("92.2", "92.3"), "a G92 offset orthod cannot see"),
+    **dict.fromkeys(("66", "66.1"), "a modal macro call (every later move calls a macro)"),
 }
 GROUPS = {
     "motion": {"0", "1", "2", "3", "80"},
@@ -106,23 +116,29 @@ class Block(NamedTuple):
 
     #: "words": G/M codes and axis words to execute; "text": an M code whose
     #: arguments are text (M117 message, M23 file name), no motion; "moves-unseen":
-    #: a GRBL ``$`` command or a named (Klipper/RRF) command, passed as written
+    #: a GRBL ``$`` command, a named (Klipper/RRF) command, a subprogram or
+    #: macro call (M98, M99, G65, an O-word, M24/M32), passed as written: the
+    #: position is unknown after it
     kind: Literal["words", "text", "moves-unseen"]
     words: list[tuple[str, str]]  # (letter, number) after the line number
     label: str  # "N10" when the line starts with a line number, else ""
+    #: for "moves-unseen": what the line is (for the messages about the unknown position)
+    what: str = ""
 
 
 def read_block(body: str) -> Block:
     """What one non-empty line of code is; ValueError saying what cannot be read."""
     if body.startswith("$"):
-        return Block("moves-unseen", [], "")
+        return Block("moves-unseen", [], "", "a GRBL '$' command")
+    if O_WORD.match(body):
+        return Block("moves-unseen", [], "", "an O-word (subprogram flow)")
     if body.startswith("/"):
         raise ValueError("block delete '/': the output would depend on a switch")
     m = EXTENDED.match(body)
     if m:
         if m.group(0).strip().lower() in RRF_META:
             raise ValueError("control flow is not interpreted")
-        return Block("moves-unseen", [], "")
+        return Block("moves-unseen", [], "", f"the named command {m.group(0).strip()}")
     if "#" in body or "[" in body or "{" in body:
         raise ValueError("parameters and expressions are not interpreted")
     words = WORD.findall(body)
@@ -132,6 +148,12 @@ def read_block(body: str) -> Block:
     if words[0][0] in "Nn":
         label = f"N{words[0][1]}"
         words = words[1:]
+    for letter, value in words:
+        n = float(value)
+        if letter in "Mm" and n.is_integer() and int(n) in CALL_M:
+            return Block("moves-unseen", words, label, f"M{int(n)} (runs another program)")
+        if letter in "Gg" and code_key(value) in CALL_G:
+            return Block("moves-unseen", words, label, f"G{code_key(value)} (a macro call)")
     first = words[0] if words else None
     if (
         first
