@@ -26,14 +26,37 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, ClassVar, Literal
 
-from pydantic import Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from drivers.config import Range, _Device, _Strict, check_travel
 from drivers.zaber.protocol import ZABER_BAUDRATE
 
 if TYPE_CHECKING:
     from drivers.bus import Bus
     from drivers.zaber.stage import ZaberStage
+
+
+Range = tuple[float, float]
+#: bound of any travel limit, mm (as every stage section's)
+MAX_TRAVEL_MM = 10_000.0
+
+
+class _Strict(BaseModel):
+    # unknown keys are errors, and so are inf and nan
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+def _check_travel(v: dict[str, Range]) -> dict[str, Range]:
+    missing = set("xyz") - set(v)
+    if missing:
+        raise ValueError(f"travel_mm needs x, y and z (missing {sorted(missing)})")
+    for axis, (lo, hi) in v.items():
+        if not lo < hi:
+            raise ValueError(f"travel_mm.{axis}: lower limit must be below upper")
+        if max(abs(lo), abs(hi)) > MAX_TRAVEL_MM:
+            raise ValueError(
+                f"travel_mm.{axis}: beyond ±{MAX_TRAVEL_MM:g} mm (no stage is that big)"
+            )
+    return v
 
 
 class ZaberAxisConfig(_Strict):
@@ -46,7 +69,7 @@ class ZaberAxisConfig(_Strict):
     )
 
 
-class ZaberConfig(_Device):
+class ZaberConfig(_Strict):
     driver: Literal["zaber"]
     bus: str
     axes: dict[Literal["x", "y", "z"], ZaberAxisConfig]
@@ -69,7 +92,7 @@ class ZaberConfig(_Device):
     @field_validator("travel_mm")
     @classmethod
     def _travel(cls, v: dict[str, Range] | None) -> dict[str, Range] | None:
-        return None if v is None else check_travel(v)
+        return None if v is None else _check_travel(v)
 
     @field_validator("axes")
     @classmethod
