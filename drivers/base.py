@@ -10,11 +10,12 @@ made-up value.
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 from drivers.errors import TravelLimitError
 
@@ -47,6 +48,52 @@ def outside_travel(
         if not lo - TRAVEL_TOLERANCE_MM <= value <= hi + TRAVEL_TOLERANCE_MM:
             out.append((axis, float(value), (lo, hi)))
     return out
+
+
+def along_axes(per_axis: Iterable[float], unit: Iterable[float]) -> float:
+    """The largest value along the unit vector ``unit`` that keeps every axis under its
+    own limit in ``per_axis`` (a controller's per-axis rate or acceleration, as GRBL's
+    planner limits them: planner.c, limit_value_by_axis_maximum); inf along no axis."""
+    out = math.inf
+    for limit, u in zip(per_axis, unit, strict=True):
+        if abs(u) > 1e-12:
+            out = min(out, limit / abs(u))
+    return out
+
+
+def move_time_s(
+    start: Iterable[float],
+    target: Iterable[float],
+    feed_mm_min: float,
+    max_rate_mm_min: Iterable[float] | None = None,
+    accel_mm_s2: Iterable[float] | None = None,
+) -> float:
+    """Duration (s) of one straight move from rest to rest: the feed clamped to the
+    axes' max rates along the move, and a trapezoidal speed profile at the axes'
+    acceleration along it (a triangle when the move is too short to reach the
+    rate). Without accelerations, length / rate. mm, mm/min, mm/s²."""
+    a0, b0 = tuple(start), tuple(target)
+    length = math.dist(a0, b0)
+    if length <= 0:
+        return 0.0
+    unit = tuple((t - s) / length for s, t in zip(a0, b0, strict=True))
+    rate = feed_mm_min
+    if max_rate_mm_min is not None:
+        rate = min(rate, along_axes(max_rate_mm_min, unit))
+    v = rate / 60.0
+    if accel_mm_s2 is None:
+        return length / v
+    return float(trapezoid_s(length, v, along_axes(accel_mm_s2, unit)))
+
+
+def trapezoid_s(length: Any, v: Any, a: Any) -> Any:
+    """Time (s) to travel ``length`` (mm) from rest to rest at top speed ``v`` (mm/s)
+    and acceleration ``a`` (mm/s²): L/v_peak + v_peak/a with v_peak = min(v, √(L·a))
+    (a triangle, 2√(L/a), when the move is too short to reach v). Floats or numpy
+    arrays alike (the min written without a branch)."""
+    reach = (length * a) ** 0.5
+    peak = 0.5 * (v + reach - abs(v - reach))
+    return length / peak + peak / a
 
 
 class Clock:

@@ -51,7 +51,7 @@ from drivers.analog import (
     raw_to_volts,
     volts_to_raw,
 )
-from drivers.base import AXES, SENSOR_NAMES, Clock
+from drivers.base import AXES, SENSOR_NAMES, Clock, move_time_s
 from drivers.errors import SensorOutOfRange
 from sim_backends.config import SimConfig
 
@@ -233,6 +233,7 @@ class BenchModel:
         st = self.cfg.stage
         with self._lock:
             tgt = np.asarray(target, dtype=float)
+            start = self.commanded.copy()
             dist = float(np.linalg.norm(tgt - self.commanded))
             delta = tgt - self.commanded
             direction = np.sign(delta)
@@ -250,7 +251,9 @@ class BenchModel:
             self.actual = tgt - lag + scatter
             self.commanded = tgt
             self.moves += 1
-            duration = dist / (st.feed_mm_min / 60.0)
+            # the controller clamps the feed to its max rate and accelerates ($11x, $12x)
+            rate, accel = (st.max_rate_mm_min,) * 3, (st.accel_mm_s2,) * 3
+            duration = move_time_s(start, tgt, st.feed_mm_min, rate, accel)
             self._move_end_t = now + duration
             self._history.append((now, self._move_end_t, self.actual.copy()))
             return duration

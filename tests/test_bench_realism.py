@@ -307,9 +307,10 @@ def test_two_passes_cancel_a_linear_drift_that_biases_one_pass(workdir: Path) ->
     bias2 = {p: two[p]["angle_deg"] - t for p, t in truth.items()}
     # ≈ 25 s per line, 1 µm/min, 7.2 mm: (0.42 µm / 7.2 mm) rad ≈ 0.003° per sensor
     assert max(abs(b) for b in bias1.values()) > 0.003
-    # what remains is the floor of a noise-free drift-free run, ≈ 0.001°: the ADC's
-    # 0.3 µm steps with no noise to dither them
-    assert max(abs(b) for b in bias2.values()) < 0.0015
+    # what remains is within one of the ADC's 0.3 µm steps over the 7.2 mm line
+    # (0.0024°), with no noise to dither them: where the codes fall depends on the
+    # points' exact times (the moves' acceleration), not on the drift
+    assert max(abs(b) for b in bias2.values()) < 0.0024
 
 
 def _rows(samples: Path) -> int:

@@ -66,9 +66,8 @@ def test_one_pass_shows_the_drift_bias_predicted_and_the_study_warns() -> None:
     )
     base = run_monte_carlo(st.model_copy(update={"sim": still}))
     line_min = doc["time_per_line_s"]["x"] / 60
-    assert (
-        23 < doc["time_per_line_s"]["x"] < 26
-    )  # 25 × (0.06 s move, 0.2 s settle, 8 reads at 10 Hz)
+    # 25 × (0.155 s move: 0.3 mm at 50 mm/s², a triangle; 0.2 s settle; 8 reads at 10 Hz)
+    assert 26 < doc["time_per_line_s"]["x"] < 28
     travel = 0.3 * 24
     for pair, (s1, s2) in {"xy": ("a", "b"), "xz": ("a", "c"), "yz": ("b", "c")}.items():
         a = doc["angles"][pair]

@@ -21,7 +21,7 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from drivers.base import AXES, Vec3
+from drivers.base import AXES, Vec3, along_axes, move_time_s
 from drivers.errors import ProtocolError
 
 #: at-target slack beyond half a step: MPos is reported to 3 decimals
@@ -114,11 +114,7 @@ class GrblSettings:
     def _limited(self, per_axis: Vec3, unit: tuple[float, ...]) -> float:
         """GRBL's planner: the largest value along ``unit`` that keeps every axis
         under its own limit (planner.c, limit_value_by_axis_maximum)."""
-        out = math.inf
-        for limit, u in zip(per_axis, unit, strict=True):
-            if abs(u) > 1e-12:
-                out = min(out, limit / abs(u))
-        return out
+        return along_axes(per_axis, unit)
 
     def rate_mm_min(self, start: Vec3, target: Vec3, feed_mm_min: float) -> float:
         """The feed GRBL will really use for this move: F clamped to $11x along it."""
@@ -138,14 +134,7 @@ class GrblSettings:
 
     def move_time_s(self, start: Vec3, target: Vec3, feed_mm_min: float) -> float:
         """Trapezoidal duration (from rest to rest) at the clamped rate and $12x."""
-        length = math.dist(start, target)
-        if length <= 0:
-            return 0.0
-        v = self.rate_mm_min(start, target, feed_mm_min) / 60.0
-        a = self.accel_along(start, target)
-        if length >= v * v / a:
-            return length / v + v / a
-        return 2.0 * math.sqrt(length / a)
+        return move_time_s(start, target, feed_mm_min, self.max_rate_mm_min, self.accel_mm_s2)
 
     def move_timeout_s(self, start: Vec3, target: Vec3, feed_mm_min: float) -> float:
         """docs/reference.md §5: the wait for Idle is the move's duration ×1.5 + 5 s."""

@@ -84,6 +84,8 @@ class Plan:
     trajectories: list[PlannedTrajectory]
     problems: list[str] = field(default_factory=list)
     duration_s: float = 0.0
+    #: the duration by what it is spent on (s): moves, settle, reads, other
+    breakdown_s: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)  # the run goes ahead; say so
 
@@ -233,31 +235,6 @@ def point_read_time_s(samples: int, read_time_s: float, sample_period_s: float) 
     return read_time_s + (samples - 1) * gap
 
 
-def estimate_duration(
-    plan: Plan,
-    campaign: CampaignConfig,
-    feed_mm_min: float,
-    read_time_s: float,
-    start: Vec3 | None = None,
-    sample_period_s: float = 0.0,
-) -> float:
-    acq = campaign.acquisition
-    speed = feed_mm_min / 60.0
-    per_point = acq.settle_s + point_read_time_s(
-        acq.samples_per_point, read_time_s, sample_period_s
-    )
-    t = 0.0
-    pos = np.asarray(start) if start is not None else None
-    for p in plan.all_targets():
-        tgt = np.asarray(p.target)
-        if pos is not None:
-            t += float(np.linalg.norm(tgt - pos)) / speed
-        pos = tgt
-        if p.index >= 0:
-            t += per_point
-    return t
-
-
 #: a line must travel at least this many times what the sensors can resolve (their
 #: noise, or one ADC step), else its angles mean nothing (3 points over 2 nm once
 #: gave "non-orthogonal" at 26–73°)
@@ -346,7 +323,6 @@ def check_campaign(
             check_sensor_ranges(plan, lambda q: predict_readings_mm(model, np.asarray(q)), half)
         )
         read_time = bench.sim.sensors.read_time_s
-        start: Vec3 | None = vec3(bench.sim.stage.home_mm)
         module_period: float | None = bench.sim.sensors.sample_period_s
         from orthod.campaign.stage_limits import check_stage_limits, limits_of_sim
 
@@ -362,15 +338,12 @@ def check_campaign(
         )
         if bench.sensors is None:  # BenchConfig refuses a hardware bench without sensors
             raise ValueError(f"bench {bench.name!r} has no sensors")
-        bus = bench.buses[bench.sensors.bus]
-        baud = bus.baudrate or 9600
-        # two Modbus transactions (~8 + ~21 bytes each way) of 11 bits per byte, plus turnaround
-        read_time = 2 * (40 * 11 / baud + 0.005)
-        start = None
         module_period = None
-    plan.duration_s = estimate_duration(
-        plan, campaign, bench.feed_mm_min, read_time, start, bench.sample_period_s
-    )
+    from orthod.campaign.timing import set_duration, timing_of_bench
+
+    timing = timing_of_bench(bench, campaign)
+    set_duration(plan, campaign, bench, timing)
+    read_time = timing.read_s
     plan.warnings.extend(
         sampling_warnings(campaign, read_time, bench.sample_period_s, module_period)
     )

@@ -19,7 +19,8 @@ is done here for B campaigns in parallel, vectorised over the leading axis:
   backlash lag of the model's last direction, landing scatter growing with
   the move, the positioner's backlash take-up on reversal and its closed-loop
   corrections on the (quantised) rulers; time advances by the moves at the
-  feed rate, the settle, and the reads.
+  feed rate clamped to the max rate with the controller's acceleration, the
+  settle, and the reads.
 - Reads as the sequencer takes them: spaced by the read spacing of the
   bench's ``sample_period_s``; each returns the module's latest conversion
   (conversion k at k·period; reads of one conversion repeat its noise), the
@@ -39,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.analog import preset_scale, volts_step
-from drivers.base import AXES
+from drivers.base import AXES, trapezoid_s
 from orthod.campaign.plan import Plan, PlannedTrajectory, read_spacing_s, work_centre
 from orthod.config import CampaignConfig
 from orthod.estimate.batch import angles_between
@@ -112,7 +113,15 @@ class _Batch:
         self.last_dir = np.where(m, last, self.last_dir)
         self.actual = np.where(m, tgt - lag + scatter, self.actual)
         self.commanded = np.where(m, tgt, self.commanded)
-        self.clock = np.where(mask, self.clock + dist / self.speed, self.clock)
+        # the controller's rate clamp and acceleration (drivers.base.move_time_s), the
+        # same limit on every axis: along the move, the limit over the largest component
+        lead = np.max(np.abs(delta), axis=-1) / np.maximum(dist, 1e-9)
+        lead = np.maximum(lead, 1e-12)
+        v = np.minimum(self.speed, st.max_rate_mm_min / 60.0 / lead)
+        took = np.where(
+            dist > 0, trapezoid_s(np.maximum(dist, 1e-9), v, st.accel_mm_s2 / lead), 0.0
+        )
+        self.clock = np.where(mask, self.clock + took, self.clock)
         self.move_end = np.where(mask, self.clock, self.move_end)
 
     def encoders(self) -> np.ndarray:
