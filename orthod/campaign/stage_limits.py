@@ -127,13 +127,14 @@ def check_controller(campaign: CampaignConfig, plan: Plan, bench: BenchConfig) -
     ``plan``. An unreachable controller is a note: ``run`` checks again."""
     from drivers.errors import DeviceError
     from orthod.campaign.bench_access import open_bench
-    from orthod.campaign.timing import set_duration, timing_of_bench
+    from orthod.campaign.timing import controller_settings, set_duration, timing_of_bench
 
     try:
         with open_bench(bench) as hw:
             limits = limits_of_stage(hw.stage)
             # the duration again, with the controller's own rates and accelerations
-            set_duration(plan, campaign, bench, timing_of_bench(bench, campaign, hw.stage))
+            timing = timing_of_bench(bench, campaign, controller_settings(hw.stage))
+            set_duration(plan, campaign, bench, timing)
     except DeviceError as exc:
         plan.notes.append(
             f"the controller's settings could not be read ({exc}); the step grid and "

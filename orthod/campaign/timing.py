@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -402,25 +403,28 @@ def timing_of_hardware(
     )
 
 
-def timing_of_bench(
-    bench: BenchConfig, campaign: CampaignConfig, stage: Stage | None = None
-) -> Timing:
+def timing_of_bench(bench: BenchConfig, campaign: CampaignConfig, settings: Any = None) -> Timing:
     """The bench's timing: a simulated bench's keys, or a hardware bench's buses and,
-    with ``stage`` connected, its controller's rates and accelerations."""
+    with the controller's ``settings`` read (its ``$$``: ``max_rate_mm_min``,
+    ``accel_mm_s2``, ``step_mm`` per axis), its rates and accelerations."""
     if bench.sim is not None:
         return timing_of_sim(bench, campaign)
-    settings_of = getattr(stage, "controller_settings", None)
-    if settings_of is None:
+    if settings is None:
         return timing_of_hardware(bench, campaign)
-    s = settings_of()
     return timing_of_hardware(
         bench,
         campaign,
-        max_rate_mm_min=vec3(s.max_rate_mm_min),
-        accel_mm_s2=vec3(s.accel_mm_s2),
-        step_mm=vec3(s.step_mm),
+        max_rate_mm_min=vec3(settings.max_rate_mm_min),
+        accel_mm_s2=vec3(settings.accel_mm_s2),
+        step_mm=vec3(settings.step_mm),
         source="the connected controller's max rates, accelerations and steps",
     )
+
+
+def controller_settings(stage: Stage | None) -> Any:
+    """A connected stage's controller settings (GRBL's ``$$``), or None."""
+    settings_of = getattr(stage, "controller_settings", None)
+    return settings_of() if settings_of is not None else None
 
 
 def start_of(bench: BenchConfig) -> Vec3 | None:
@@ -449,6 +453,7 @@ __all__ = [
     "Motion",
     "Timing",
     "campaign_time",
+    "controller_settings",
     "set_duration",
     "start_of",
     "timing_of_bench",

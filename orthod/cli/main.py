@@ -25,6 +25,7 @@ LAZY_COMMANDS: dict[str, tuple[str, str]] = {
     "devices": ("orthod.cli.devices", "devices_app"),
     "simulate": ("orthod.cli.simulate", "simulate"),
     "simbench": ("orthod.cli.simbench", "simbench"),
+    "plan": ("orthod.cli.plan", "plan"),
     "serve": ("orthod.daemon.cli", "serve"),
     "submit": ("orthod.daemon.cli", "submit"),
     "status": ("orthod.daemon.cli", "status"),

@@ -146,6 +146,16 @@ def short_lines(lines: dict[str, dict[str, Any]], resolution_mm: float) -> dict[
     return out
 
 
+def type_b_of(cfg: AnalysisConfig, *, calibrated: bool) -> TypeB:
+    """The Type-B inputs the analysis file gives (standard uncertainties); the
+    encoders' resolution enters only through the scale calibration."""
+    return TypeB(
+        scale_rel=cfg.sensors.scale_rel,
+        face_squareness_rad=float(np.radians(cfg.artifact.face_squareness_deg)),
+        encoder_resolution_mm=cfg.encoders.resolution_mm if calibrated else 0.0,
+    )
+
+
 def analyze(
     trajs: list[TrajectorySamples], cfg: AnalysisConfig | None = None, *, resolution_mm: float = 0.0
 ) -> dict[str, Any]:
@@ -222,11 +232,7 @@ def analyze(
             raise EstimationError(
                 f"trajectories {names[i]!r} and {names[j]!r} are parallel: no included angle"
             )
-    type_b = TypeB(
-        scale_rel=cfg.sensors.scale_rel,
-        face_squareness_rad=np.radians(cfg.artifact.face_squareness_deg),
-        encoder_resolution_mm=cfg.encoders.resolution_mm if cal is not None else 0.0,
-    )
+    type_b = type_b_of(cfg, calibrated=cal is not None)
     # the drift fit's extra parameters (reversal per line, rates shared) use up points
     extra = drift.extra_parameters() if drift is not None else np.zeros(len(stats))
     sigma = noise_covariance(
