@@ -1,6 +1,6 @@
 # Made by `orthod plan configs/bench-sim.yaml -o configs/campaign-decide.yaml`.
 # Predicted: U xy 0.0105°, xz 0.0105°, yz 0.0105° (target 0.0125°), about 0.8 min.
-name: campaign-decide
+name: decide
 bench: bench-sim.yaml
 trajectories:
 - name: x

@@ -308,13 +308,13 @@ def inputs_from_run(inputs: PlanInputs, run_dir: Path) -> PlanInputs:
     pilot_timing = timing_of_bench(pilot_bench, pilot)
     n = pilot.acquisition.samples_per_point
     conv = pilot_timing.distinct_conversions(n)
-    noise_pp = (results.get("method") or {}).get("noise_sd_mm") or {}
+    noise_pp = ((results.get("method") or {}).get("uncertainty") or {}).get("noise_sd_mm") or {}
     if noise_pp:
         per_read = max(float(v) for v in noise_pp.values()) * math.sqrt(conv)
         inputs.noise_sd_mm = per_read
         inputs.sources["noise_sd_mm"] = Sourced(
             per_read,
-            f"{run_dir}: results.json method.noise_sd_mm (per point) × √{conv} distinct "
+            f"{run_dir}: results.json method.uncertainty.noise_sd_mm (per point) × √{conv} distinct "
             "conversions per point",
         )
     drift = results.get("drift") or {}
@@ -478,9 +478,9 @@ def evaluate(
         passes.append(np.array([p.pass_ for p in pts], dtype=float))
     sxx = np.array([float(np.sum((tr - tr.mean()) ** 2)) for tr in travel])
     analysis = campaign.analysis.effective()
-    type_b = type_b_of(analysis, calibrated=inputs.calibrate)
     drift_in = None
     beta1 = None
+    type_b = type_b_of(analysis, calibrated=inputs.calibrate and len(names) == 3)
     if design.passes == 2:
         fit = fit_drift(
             [np.zeros((1, len(tr), 3)) for tr in travel],
@@ -497,12 +497,14 @@ def evaluate(
                 for tr, tau in zip(travel, taus, strict=True)
             ]
         )
+    # the analysis calibrates only on three independent directions (analysis._calibration)
+    calibrate = inputs.calibrate and int(np.linalg.matrix_rank(dirs, tol=1e-3)) == 3
     cf = unc.closed_form(
         dirs,
         sxx,
         dirs,
         sigma,
-        inputs.calibrate,
+        calibrate,
         type_b,
         analysis.sensors.linearity_mm,
         drift=drift_in,

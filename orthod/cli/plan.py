@@ -103,7 +103,7 @@ def plan(
         pairs=wanted,
         max_time_min=max_time_min,
         angles_only=angles_only,
-        name=(output.stem if output is not None else "decide"),
+        name=(output.stem.removeprefix("campaign-") if output is not None else "decide"),
     )
     problems = check_planned(result)
     if problems:  # the planner placed a point outside travel: say so, never write it
