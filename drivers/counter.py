@@ -17,7 +17,7 @@ from pymodbus.client.mixin import ModbusClientMixin
 
 from drivers.base import LinearEncoders
 from drivers.bus import Bus
-from drivers.config import ModbusCounterConfig
+from drivers.counter_config import ModbusCounterConfig
 from drivers.modbus import ModbusRtuMaster
 
 _INT32 = ModbusClientMixin.DATATYPE.INT32

@@ -17,7 +17,7 @@ import time
 
 from drivers.base import LinearEncoders
 from drivers.bus import Bus
-from drivers.config import DroAsciiConfig
+from drivers.dro_config import DroAsciiConfig
 from drivers.errors import DeviceTimeout, ProtocolError
 
 READ_COMMAND = b"R"

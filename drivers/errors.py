@@ -123,15 +123,101 @@ class SensorOutOfRange(DeviceError):
 
 
 class StageError(DeviceError):
-    """The stage controller refused a command or reported an error."""
+    """The stage controller refused a command or reported an error.
+
+    The stage family, from :class:`drivers.base.Stage` of any controller:
+
+    - :class:`CommandRejected`: a command refused, nothing moved because of it;
+    - :class:`MoveStopped`: a move ended early because ``stop()`` was called;
+    - :class:`StageAlarm` and its kinds (limit, stall, homing, no reference,
+      motor driver, emergency stop): the controller stopped on its own;
+    - :class:`TravelLimitError`: a target outside ``travel_mm``, refused
+      before anything was sent.
+
+    Messages use the controller's own words (its codes, its setting names):
+    only the driver knows them.
+    """
+
+
+class CommandRejected(StageError):
+    """The controller refused a command (GRBL ``error:N``, Zaber ``RJ``, a Klipper error).
+
+    ``code`` is the controller's own code or reason word (``9``, ``"BADDATA"``);
+    the message says what it means. Nothing moved because of that command.
+    """
+
+    def __init__(self, code: int | str, message: str, **kw: Any) -> None:
+        self.code = code
+        super().__init__(message, **kw)
+
+
+class MoveStopped(StageError):
+    """A move (or homing) ended early because ``Stage.stop()`` was called.
+
+    Where the controller decelerates to a stop it keeps its position; where it
+    could not, the stage has reported a ``position_lost`` event before raising.
+    """
 
 
 class StageAlarm(StageError):
-    """The stage controller raised an alarm (limit, abort during motion, ...)."""
+    """The stage controller raised an alarm: it stopped on its own (limit, abort during
+    motion, ...) and refuses moves until the stage recovers (``connect`` or ``home``).
 
-    def __init__(self, code: int, message: str, **kw: Any) -> None:
+    ``code``: the controller's own alarm code or word (GRBL ``1``, Zaber ``"FS"``);
+    ``axis``: the axis it concerns (``"x"``, ``"y"``, ``"z"``), "" when the
+    controller does not say; ``position_lost``: the controller can no longer
+    vouch for its position (re-home before trusting it). Kinds by meaning are
+    the subclasses below; a driver raises the most specific one it knows.
+    """
+
+    #: the class's default for ``position_lost``
+    loses_position: bool = False
+
+    def __init__(
+        self,
+        code: int | str,
+        message: str,
+        *,
+        axis: str = "",
+        position_lost: bool | None = None,
+        **kw: Any,
+    ) -> None:
         self.code = code
+        self.axis = axis
+        self.position_lost = self.loses_position if position_lost is None else position_lost
         super().__init__(message, **kw)
+
+
+class LimitAlarm(StageAlarm):
+    """A limit switch tripped, or a target left the controller's own box (soft limits)."""
+
+
+class StallAlarm(StageAlarm):
+    """An axis stalled, lost steps or left its following-error band: its position is lost."""
+
+    loses_position = True
+
+
+class HomingAlarm(StageAlarm):
+    """The homing cycle failed (switch not found, not cleared, interrupted)."""
+
+    loses_position = True
+
+
+class NotReferencedAlarm(StageAlarm):
+    """The controller has no reference position (never homed, or lost it): home first."""
+
+    loses_position = True
+
+
+class DriverAlarm(StageAlarm):
+    """A motor driver is disabled or in fault (over-temperature, over-current, supply)."""
+
+
+class EmergencyStopAlarm(StageAlarm):
+    """The controller is in emergency stop or shut down; it needs a restart to move again."""
+
+    loses_position = True
 
 
 class TravelLimitError(StageError):

@@ -1,7 +1,10 @@
 """Open a hardware bench from its bench file: one :class:`Bus` per named bus, then the devices.
 
 Devices that name the same bus share one owner (and so one lock and one
-port), as the analog-input and counter modules share one RS-485 line.
+port), as the analog-input and counter modules share one RS-485 line. A
+device whose driver has its own transport (``own_transport``, e.g. ``url:``)
+and names no bus gets None for its bus and opens its own connection. Each
+device is built by its driver's opener in :mod:`drivers.registry`.
 Nothing moves and nothing is unlocked here: the stage's ports are opened,
 the stage itself connects (banner, unlock or home) on its first move.
 """
@@ -9,14 +12,28 @@ the stage itself connects (banner, unlock or home) on its first move.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from drivers.base import Bench
+from drivers import registry
+from drivers.base import Bench, DisplacementSensors, LinearEncoders, Stage
 from drivers.bus import DEFAULT_BAUDRATE, Bus, WireLog
-from drivers.config import BusConfig
+from drivers.config import HardwareBenchSettings
+from drivers.settings import BusConfig, DeviceSettings
 
-if TYPE_CHECKING:  # orthod imports drivers, never the reverse at run time
-    from orthod.config import BenchConfig
+
+def open_device(section: DeviceSettings, bus: Bus | None) -> object:
+    """The device of one bench-file section, from its driver's registered opener.
+
+    ``bus`` is the section's open bus (None: the driver's own transport).
+    """
+    return registry.opener(section.driver)(section, bus)
+
+
+def _misregistered(section: DeviceSettings, device: object, what: str) -> TypeError:
+    return TypeError(
+        f"driver {section.driver!r} opened a {type(device).__name__}, not {what} "
+        "(see drivers/registry.py)"
+    )
 
 
 def make_bus(
@@ -44,7 +61,7 @@ def make_bus(
 
 
 def open_hardware_bench(
-    cfg: BenchConfig,
+    cfg: HardwareBenchSettings,
     *,
     wire_log: str | None = None,
     on_retry: Callable[[dict[str, Any]], object] | None = None,
@@ -62,7 +79,8 @@ def open_hardware_bench(
     sections = [s for s in (cfg.sensors, cfg.encoders, cfg.stage) if s is not None]
     defaults: dict[str, int | None] = {}
     for section in sections:
-        defaults[section.bus] = defaults.get(section.bus) or section.default_baudrate
+        if section.bus is not None:  # else the driver's own transport
+            defaults[section.bus] = defaults.get(section.bus) or section.default_baudrate
     buses: dict[str, Bus] = {}
 
     def close_all() -> None:
@@ -82,9 +100,28 @@ def open_hardware_bench(
             )
             buses[name] = bus
             bus.open()
-        sensors = cfg.sensors.open(buses[cfg.sensors.bus]) if cfg.sensors is not None else None
-        encoders = cfg.encoders.open(buses[cfg.encoders.bus]) if cfg.encoders is not None else None
-        stage = cfg.stage.open(buses[cfg.stage.bus]) if cfg.stage is not None else None
+
+        def bus_of(section: DeviceSettings) -> Bus | None:
+            return buses[section.bus] if section.bus is not None else None
+
+        sensors: DisplacementSensors | None = None
+        encoders: LinearEncoders | None = None
+        stage: Stage | None = None
+        if cfg.sensors is not None:
+            device = open_device(cfg.sensors, bus_of(cfg.sensors))
+            if not isinstance(device, DisplacementSensors):
+                raise _misregistered(cfg.sensors, device, "displacement sensors")
+            sensors = device
+        if cfg.encoders is not None:
+            device = open_device(cfg.encoders, bus_of(cfg.encoders))
+            if not isinstance(device, LinearEncoders):
+                raise _misregistered(cfg.encoders, device, "linear encoders")
+            encoders = device
+        if cfg.stage is not None:
+            device = open_device(cfg.stage, bus_of(cfg.stage))
+            if not isinstance(device, Stage):
+                raise _misregistered(cfg.stage, device, "a stage")
+            stage = device
     except BaseException:
         close_all()
         raise

@@ -26,8 +26,8 @@ from drivers.analog import (
 )
 from drivers.base import DisplacementSensors
 from drivers.bus import Bus
-from drivers.config import HgcModbusAiConfig
 from drivers.errors import SensorOutOfRange
+from drivers.hgc_config import HgcModbusAiConfig
 from drivers.modbus import ModbusRtuMaster
 
 

@@ -16,7 +16,8 @@ from fake_transport import FakeTransport
 
 from drivers.bus import Bus
 from drivers.errors import DeviceTimeout, StageAlarm, StageError, TravelLimitError
-from drivers.grbl import GrblSettings, GrblStage, classify_line, move_timeout_s, parse_status
+from drivers.grbl import GrblSettings, classify_line, move_timeout_s, parse_status
+from drivers.grbl.stage import GrblStage
 
 BANNER = b"\r\nGrbl 1.1h ['$' for help]\r\n"
 LOCKED = b"[MSG:'$H'|'$X' to unlock]\r\n"

@@ -8,10 +8,11 @@ from rtu_frames import rtu
 
 from drivers.analog import ChannelScale, volts_to_raw
 from drivers.bus import Bus
-from drivers.config import HgcModbusAiConfig, ModbusCounterConfig
 from drivers.counter import ModbusCounter, counts_from_registers
+from drivers.counter_config import ModbusCounterConfig
 from drivers.errors import SensorOutOfRange
 from drivers.hgc import AiChannel, HgcModbusAi
+from drivers.hgc_config import HgcModbusAiConfig
 
 
 def regs_hex(*values: int) -> str:

@@ -16,9 +16,17 @@ The driver in four parts, each one job, all following docs/reference.md §5
 - :mod:`drivers.grbl.stage`: the stage (:class:`GrblStage`): recover, home,
   move, stop.
 
-The names below are importable from ``drivers.grbl`` itself.
+- :mod:`drivers.grbl.config`: its bench-file section (:class:`GrblConfig`),
+  registered in :mod:`drivers.registry`.
+
+The names below are importable from ``drivers.grbl`` itself: the light
+parts only (no transport), so that loading a bench file, which imports
+:mod:`drivers.grbl.config` and so this package, opens no serial library.
+The session and the stage are imported from their modules
+(``from drivers.grbl.stage import GrblStage``).
 """
 
+from drivers.grbl.config import GrblConfig
 from drivers.grbl.protocol import (
     ALARM_CODES,
     BANNER_PREFIX,
@@ -36,15 +44,11 @@ from drivers.grbl.protocol import (
     classify_line,
     parse_status,
 )
-from drivers.grbl.session import BANNER_BRIEF_S, BOOT_WAIT_S, EventHook, GrblSession
 from drivers.grbl.settings import MPOS_ROUNDING_MM, GrblSettings, move_timeout_s
-from drivers.grbl.stage import GrblStage
 
 __all__ = [
     "ALARM_CODES",
-    "BANNER_BRIEF_S",
     "BANNER_PREFIX",
-    "BOOT_WAIT_S",
     "CRITICAL_ALARMS",
     "CYCLE_START",
     "ERROR_CODES",
@@ -55,11 +59,9 @@ __all__ = [
     "POSITION_LOST_ALARMS",
     "SOFT_RESET",
     "STATUS_QUERY",
-    "EventHook",
+    "GrblConfig",
     "GrblLine",
-    "GrblSession",
     "GrblSettings",
-    "GrblStage",
     "GrblStatus",
     "classify_line",
     "move_timeout_s",

@@ -30,7 +30,15 @@ from typing import Any, TypeVar
 
 from drivers.base import Clock, Vec3
 from drivers.bus import Bus
-from drivers.errors import DeviceError, DeviceTimeout, StageAlarm, StageError
+from drivers.errors import (
+    CommandRejected,
+    DeviceError,
+    DeviceTimeout,
+    HomingAlarm,
+    LimitAlarm,
+    StageAlarm,
+    StageError,
+)
 from drivers.grbl import protocol
 from drivers.grbl.protocol import GrblLine, GrblStatus, classify_line, parse_status
 from drivers.grbl.settings import GrblSettings
@@ -42,6 +50,19 @@ BANNER_BRIEF_S = 0.25
 BOOT_WAIT_S = 5.0
 
 EventHook = Callable[[dict[str, Any]], None]
+
+
+def alarm_kind(code: int) -> type[StageAlarm]:
+    """The :class:`~drivers.errors.StageAlarm` kind of GRBL's ``ALARM:code`` by its
+    meaning (protocol.ALARM_CODES): 1 hard and 2 soft limit, 6-10 homing failures;
+    3 (reset in motion) and the probe failures stay plain alarms."""
+    if code in (1, 2):
+        return LimitAlarm
+    if 6 <= code <= 10:
+        return HomingAlarm
+    return StageAlarm
+
+
 _Error = TypeVar("_Error", bound=DeviceError)
 
 
@@ -152,7 +173,8 @@ class GrblSession:
         code = (line.code if line is not None else None) or self._last_alarm
         text = line.text if line is not None else f"ALARM:{code}"
         self._alarm = None
-        err = StageAlarm(
+        kind = alarm_kind(code)
+        err = kind(
             code,
             f"{text} during {during}: {protocol.ALARM_CODES.get(code, 'unknown alarm')}. The stage is "
             "locked; the next connect recovers (soft reset, then "
@@ -160,6 +182,7 @@ class GrblSession:
             + ")",
             device=self.name,
             bus=self.bus.name,
+            position_lost=code in protocol.POSITION_LOST_ALARMS,
         )
         self._latched = err
         return err
@@ -199,9 +222,11 @@ class GrblSession:
                     return
                 if line.kind == "error":
                     code = line.code if line.code is not None else 0
-                    raise self._error(
-                        StageError,
+                    raise CommandRejected(
+                        code,
                         f"GRBL rejected it with {line.text}: {protocol.ERROR_CODES.get(code, 'unknown error')}",
+                        device=self.name,
+                        bus=self.bus.name,
                         request=repr(command),
                     )
                 if line.kind == "alarm":

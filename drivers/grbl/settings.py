@@ -21,7 +21,7 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from drivers.base import AXES, Vec3
+from drivers.base import AXES, AxisLimits, StageLimits, Vec3
 from drivers.errors import ProtocolError
 
 #: at-target slack beyond half a step: MPos is reported to 3 decimals
@@ -103,6 +103,34 @@ class GrblSettings:
         if not self.soft_limits:
             return None
         return {a: (-abs(t), 0.0) for a, t in zip(AXES, self.max_travel_mm, strict=True)}
+
+    def limits(self, source: str) -> StageLimits:
+        """These settings as the stage contract's neutral limits, in GRBL's words:
+        step $100-$102, rate $110-$112, acceleration $120-$122, the soft-limit box.
+        ``source`` says where they were read (quoted with the step)."""
+        box = self.soft_limit_box()
+        x, y, z = (
+            AxisLimits(
+                step_mm=step,
+                max_rate_mm_min=rate,
+                accel_mm_s2=accel,
+                box_mm=box[a] if box is not None else None,
+            )
+            for a, step, rate, accel in zip(
+                AXES, self.step_mm, self.max_rate_mm_min, self.accel_mm_s2, strict=True
+            )
+        )
+        return StageLimits(
+            x=x,
+            y=y,
+            z=z,
+            controller="GRBL",
+            source=source,
+            rate_settings=("$110", "$111", "$112"),
+            box_name="GRBL's soft-limit box",
+            box_note="($20=1: machine space [-$13x, 0], MPos -$27 after homing); every "
+            "move outside it is ALARM:2",
+        )
 
     def at_target(self, position: Vec3, target: Vec3) -> bool:
         """Every axis within half a step + 0.0005 mm (MPos has 3 decimals)."""

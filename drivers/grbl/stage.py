@@ -28,18 +28,30 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Mapping
+from typing import Any
 
-from drivers.base import AXES, Clock, Stage, Vec3
+from drivers.base import AXES, Clock, EventSink, Stage, StageLimits, Vec3
 from drivers.bus import Bus
-from drivers.config import GrblConfig
-from drivers.errors import DeviceTimeout, StageError
+from drivers.errors import DeviceTimeout, MoveStopped, StageError
+from drivers.grbl.config import GrblConfig
 from drivers.grbl.protocol import FEED_HOLD, MOVING_STATES, GrblStatus
 from drivers.grbl.session import BANNER_BRIEF_S, BOOT_WAIT_S, EventHook, GrblSession
 from drivers.grbl.settings import GrblSettings
 
 
 class GrblStage(GrblSession, Stage):
-    """A GRBL 1.1 stage; targets and positions in mm, machine coordinates (O-XYZ)."""
+    """A GRBL 1.1 stage; targets and positions in mm, machine coordinates (O-XYZ).
+
+    The :class:`~drivers.base.Stage` contract on GRBL: :meth:`limits` from
+    ``$$`` (step ``$100``-``$102``, rate ``$110``-``$112``, acceleration
+    ``$120``-``$122``, the soft-limit box with ``$20=1``); events through
+    ``on_event`` (the sink :meth:`set_event_sink` sets); alarms by kind
+    (:func:`drivers.grbl.session.alarm_kind`).
+    """
+
+    controller_name = "GRBL"
+    position_name = "GRBL MPos"
+    can_home = True
 
     def __init__(
         self,
@@ -94,6 +106,19 @@ class GrblStage(GrblSession, Stage):
             return self.controller_settings().step_mm
         except StageError:
             return None
+
+    def limits(self) -> StageLimits:
+        """GRBL's ``$$`` in neutral terms, read from the connected controller (gently)."""
+        return self.controller_settings().limits("GRBL $100-$102 of the connected controller")
+
+    def set_event_sink(self, sink: EventSink | None) -> EventSink | None:
+        """Events go to ``on_event`` (GrblSession's hook); returns the previous one."""
+        previous = self.on_event
+        self.on_event = sink
+        return previous
+
+    def emit_event(self, kind: str, **fields: Any) -> None:
+        self._event(kind, **fields)
 
     def mark_position_lost(self, reason: str) -> None:
         """Known from elsewhere (a run's events) that GRBL's position is not to be trusted:
@@ -279,7 +304,7 @@ class GrblStage(GrblSession, Stage):
         while True:
             if self._stop.is_set():
                 self._finish_stop()
-                raise StageError("move stopped (feed hold, then reset)", device=self.name)
+                raise MoveStopped("move stopped (feed hold, then reset)", device=self.name)
             status = self.query_status(during=repr(command))
             if status.state == "Alarm":
                 raise self._alarm_error(repr(command))
