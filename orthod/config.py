@@ -27,7 +27,8 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 from drivers.config import KNOWN_DRIVERS as KNOWN_DRIVERS
-from drivers.config import BusConfig, EncodersConfig, GrblConfig, SensorsConfig, StageConfig
+from drivers.config import BusConfig, EncodersConfig, SensorsConfig, StageConfig
+from drivers.settings import StageSettings
 from orthod.errors import ConfigError
 from orthod.estimate.angles import pair_name
 
@@ -167,8 +168,9 @@ class BenchConfig(_Strict):
             return self
         if self.sensors is None or self.stage is None:
             raise ValueError("a bench needs sensors and stage sections (or a sim: mapping)")
+        # a section names a bus under buses:, or (a driver with its own transport) none
         for section in (self.sensors, self.encoders, self.stage):
-            if section is not None and section.bus not in self.buses:
+            if section is not None and section.bus is not None and section.bus not in self.buses:
                 raise ValueError(
                     f"{section.driver}: bus {section.bus!r} is not defined under buses "
                     f"(defined: {', '.join(self.buses) or 'none'})"
@@ -182,7 +184,7 @@ class BenchConfig(_Strict):
         return self.sensors.resolution_mm() if self.sensors is not None else 0.0
 
     @property
-    def stage_settings(self) -> GrblConfig | SimStageConfig:
+    def stage_settings(self) -> StageSettings | SimStageConfig:
         """The stage section of either kind of bench (validated to exist)."""
         stage = self.sim.stage if self.sim is not None else self.stage
         if stage is None:  # _consistent refused such a bench

@@ -88,7 +88,7 @@ def devices_record(bench: dict[str, Any]) -> dict[str, Any]:
             }
         out["sensors"] = {
             "driver": s.driver,
-            "port": ports.get(s.bus),
+            "port": ports.get(s.bus) if s.bus is not None else s.endpoint(),
             "device_id": getattr(s, "device_id", None),
             "channels": channels,
             **({"module": ident["module"]} if ident.get("module") else {}),
@@ -97,7 +97,7 @@ def devices_record(bench: dict[str, Any]) -> dict[str, Any]:
         e = cfg.encoders
         out["encoders"] = {
             "driver": e.driver,
-            "port": ports.get(e.bus),
+            "port": ports.get(e.bus) if e.bus is not None else e.endpoint(),
             "device_id": getattr(e, "device_id", None),
             "counts_per_mm": getattr(e, "counts_per_mm", None),
             "axes": {ax: _identity(v) for ax, v in ident.get("encoders", {}).items()},
@@ -105,7 +105,9 @@ def devices_record(bench: dict[str, Any]) -> dict[str, Any]:
     if cfg.stage is not None:
         out["stage"] = {
             "driver": cfg.stage.driver,
-            "port": ports.get(cfg.stage.bus),
+            "port": (
+                ports.get(cfg.stage.bus) if cfg.stage.bus is not None else cfg.stage.endpoint()
+            ),
             **_identity(ident.get("stage")),
         }
     return out

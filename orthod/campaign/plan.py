@@ -357,7 +357,8 @@ def check_campaign(
     else:
         plan.notes.append(
             "sensor ranges are predicted at the start of the run from a first reading "
-            "at the first point; the step grid and soft limits from the controller's $$"
+            "at the first point; the step grid and the controller's own limits are read "
+            "from the controller"
         )
         if bench.sensors is None:  # BenchConfig refuses a hardware bench without sensors
             raise ValueError(f"bench {bench.name!r} has no sensors")

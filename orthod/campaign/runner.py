@@ -15,7 +15,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from drivers.base import Bench
+from drivers.base import Bench, EventSink
 from drivers.errors import DeviceError, SensorOutOfRange
 from orthod.campaign.bench_access import open_bench
 from orthod.campaign.plan import (
@@ -200,7 +200,7 @@ def _stop_stage(bench: Bench, store: RunStore) -> None:
         return
     try:
         bench.stage.stop()
-        store.event("stage_stopped", device=getattr(bench.stage, "name", "stage"))
+        store.event("stage_stopped", device=bench.stage.name)
     except Exception as exc:  # best effort: the error that got us here is what counts
         store.event("fault", device="stage", error=f"stop failed: {exc}")
 
@@ -273,10 +273,11 @@ def _prepare_hardware(
         if control.aborted:
             return "interrupted", control.abort_reason
         if bench.stage is not None:
-            mark_lost = getattr(bench.stage, "mark_position_lost", None)
-            if mark_lost is not None and not first_run and _lost_in_events(store):
+            if not first_run and _lost_in_events(store):
                 # a resumed run whose stop had to reset in motion: home before moving
-                mark_lost("an earlier session of this run reset the stage during motion")
+                bench.stage.mark_position_lost(
+                    "an earlier session of this run reset the stage during motion"
+                )
             bench.stage.connect()
             limits = limits_of_stage(bench.stage)
             if limits is not None:
@@ -400,7 +401,7 @@ def execute(
     status: RunStatus = "failed"
     reason = ""
     hooked = False
-    previous_hook = None
+    previous_sink: EventSink | None = None
     try:
         try:
             if bench is None:
@@ -422,13 +423,16 @@ def execute(
             # time goes on from the run's, so it drifts on and draws fresh noise
             bench.resume_at(time_offset_s)
         stage = bench.stage
-        hooked = stage is not None and hasattr(stage, "on_event")
         if stage is not None:
             # Ctrl-C or an abort stops the stage from the first move on (pre-flight included)
             control.stage_stop = stage.stop
-        if hooked:
-            previous_hook = stage.on_event  # type: ignore[union-attr]
-            stage.on_event = lambda info: store.event(str(info.pop("event")), **info)  # type: ignore[union-attr]
+
+            # the stage's own events (recoveries, lost positions, stops) go to the run's
+            def to_run_events(info: dict[str, Any]) -> None:
+                store.event(str(info.pop("event")), **info)
+
+            previous_sink = stage.set_event_sink(to_run_events)
+            hooked = True
         extra: dict[str, Any] = {} if compensation is None else {"compensation": compensation.run}
         store.event(
             "start" if resume_dir is None else "resume_run",
@@ -488,8 +492,8 @@ def execute(
         store.stop_after_storage_failure(str(exc))
         raise
     finally:
-        if bench is not None and hooked:
-            bench.stage.on_event = previous_hook  # type: ignore[union-attr]
+        if bench is not None and bench.stage is not None and hooked:
+            bench.stage.set_event_sink(previous_sink)
         store.close()
         if owns_bench and bench is not None:
             bench.close()

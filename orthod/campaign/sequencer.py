@@ -302,10 +302,10 @@ class Sequencer:
         if self.bench.stage is not None:
             try:
                 self.bench.stage.stop()
-                self.store.event("stage_stopped", device=getattr(self.bench.stage, "name", "stage"))
+                self.store.event("stage_stopped", device=self.bench.stage.name)
             except Exception as exc:
                 self.store.event(
                     "fault",
-                    device=getattr(self.bench.stage, "name", "stage"),
+                    device=self.bench.stage.name,
                     error=f"stop failed: {exc}",
                 )

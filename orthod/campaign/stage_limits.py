@@ -1,71 +1,43 @@
 """What the stage controller itself allows, checked before anything moves (docs/reference.md §5).
 
-GRBL moves in whole steps (``$100``–``$102``), clamps F to ``$110``–``$112``
-and, with ``$20=1``, keeps every target inside its machine space
-[−``$13x``, 0]. A campaign whose ``position_tolerance_mm`` is finer than one
-step of an axis it moves can never be met; a bench whose ``travel_mm`` leaves
-the soft-limit box alarms on the first move outside it. Both are refused
-(exit 2) naming the axis, the step or both boxes; a feed above an axis's max
-rate only warns (GRBL runs at the max rate).
+A stage states its limits through the stage contract
+(:class:`drivers.base.StageLimits`: per axis a step, a max rate, an
+acceleration and the box it accepts moves in). A campaign whose
+``position_tolerance_mm`` is finer than one step of an axis it moves can
+never be met; a bench whose ``travel_mm`` leaves the controller's box is
+refused on the first move outside it. Both are refused (exit 2) naming the
+axis, the step or both boxes; a feed above an axis's max rate only warns
+(the controller moves at its max rate). The controller's own names for
+these come from the driver (the limits' text fields), never from here.
 
-The limits come from the connected controller's ``$$`` on a hardware bench
-(:func:`limits_of_stage`), from the ``sim.stage`` keys on a simulated one
-(:func:`limits_of_sim`), so ``check`` and ``run`` agree with the wire GRBL.
-Lengths in mm, rates in mm/min, machine coordinates.
+The limits come from the connected controller on a hardware bench
+(:meth:`drivers.base.Stage.limits`), from the simulated stage and the
+controller it is driven by on a simulated one (:func:`limits_of_sim`), so
+``check`` and ``run`` agree with the wire simulators. Lengths in mm, rates
+in mm/min, machine coordinates.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from drivers.base import AXES, Stage, Vec3
+from drivers.base import AXES, Stage, StageLimits
 from orthod.campaign.plan import Plan
 from orthod.config import BenchConfig, CampaignConfig
 
 Box = dict[str, tuple[float, float]]
 
 
-@dataclass(frozen=True)
-class StageLimits:
-    """The controller's step, rate limits and soft-limit box (None: no soft limits)."""
-
-    step_mm: Vec3
-    max_rate_mm_min: Vec3 | None
-    soft_box: Box | None
-    source: str  # where they were read, for messages
-
-
 def limits_of_sim(bench: BenchConfig) -> StageLimits | None:
-    """The simulated bench's controller (``sim.stage``): what its wire GRBL reports."""
+    """The simulated bench's controller (``sim.stage``): what its wire simulator reports."""
     if bench.sim is None:
         return None
-    st = bench.sim.stage
-    step = 1.0 / st.steps_per_mm
-    box: Box | None = None
-    if st.soft_limits:
-        box = {a: (-(hi - lo), 0.0) for a, (lo, hi) in st.travel_mm.items()}
-    return StageLimits(
-        step_mm=(step, step, step),
-        max_rate_mm_min=(st.max_rate_mm_min,) * 3,
-        soft_box=box,
-        source=f"sim.stage.steps_per_mm {st.steps_per_mm:g}",
-    )
+    return bench.sim.stage.controller_limits()
 
 
 def limits_of_stage(stage: Stage | None) -> StageLimits | None:
-    """A connected GRBL's ``$$`` (None for a stage that reports no settings)."""
-    settings_of = getattr(stage, "controller_settings", None)
-    if settings_of is None:
-        return None
-    s = settings_of()
-    return StageLimits(
-        step_mm=s.step_mm,
-        max_rate_mm_min=s.max_rate_mm_min,
-        soft_box=s.soft_limit_box(),
-        source="GRBL $100-$102 of the connected controller",
-    )
+    """What a connected stage's controller states (None: no stage, or it states none)."""
+    return stage.limits() if stage is not None else None
 
 
 def moved_axes(plan: Plan) -> list[int]:
@@ -81,50 +53,49 @@ def _box_text(box: Box) -> str:
 def check_stage_limits(
     campaign: CampaignConfig, plan: Plan, bench: BenchConfig, limits: StageLimits
 ) -> tuple[list[str], list[str]]:
-    """(problems, warnings): the step grid, the soft-limit box, the feed against the rates."""
+    """(problems, warnings): the step grid, the controller's box, the feed against the rates."""
     problems: list[str] = []
     warnings: list[str] = []
     tol = campaign.acquisition.position_tolerance_mm
     axes = moved_axes(plan)
     for i in axes:
-        step = limits.step_mm[i]
-        if tol < step * (1 - 1e-9):
+        step = limits.axes[i].step_mm
+        if step is not None and tol < step * (1 - 1e-9):
             problems.append(
                 f"acquisition.position_tolerance_mm {tol:g} mm is finer than one step of axis "
                 f"{AXES[i]} ({step:.6g} mm = 1/{1 / step:g} steps/mm, {limits.source}): the "
                 f"controller moves in whole steps; set it to at least {step:.6g} mm"
             )
-    travel = {a: tuple(v) for a, v in bench.travel_mm.items()}
-    if limits.soft_box is not None:
+    travel: Box = {a: (float(v[0]), float(v[1])) for a, v in bench.travel_mm.items()}
+    box = limits.box_mm
+    if box is not None:
         outside = [
             a
             for a in AXES
-            if travel[a][0] < limits.soft_box[a][0] - 1e-9
-            or travel[a][1] > limits.soft_box[a][1] + 1e-9
+            if a in box and (travel[a][0] < box[a][0] - 1e-9 or travel[a][1] > box[a][1] + 1e-9)
         ]
         if outside:
             problems.append(
-                f"stage travel_mm {_box_text(travel)} leaves GRBL's soft-limit box "  # type: ignore[arg-type]
-                f"{_box_text(limits.soft_box)} on {', '.join(outside)} ($20=1: machine space "
-                "[-$13x, 0], MPos -$27 after homing); every move outside it is ALARM:2. "
+                f"stage travel_mm {_box_text(travel)} leaves {limits.box_name} "
+                f"{_box_text(box)} on {', '.join(outside)} {limits.box_note}. "
                 "Set travel_mm inside the box"
             )
-    if limits.max_rate_mm_min is not None:
-        feed = bench.feed_mm_min
-        for i in axes:
-            rate = limits.max_rate_mm_min[i]
-            if feed > rate * (1 + 1e-9):
-                warnings.append(
-                    f"stage feed_mm_min {feed:g} is above axis {AXES[i]}'s max rate "
-                    f"{rate:g} mm/min ($11{i}): GRBL moves it at {rate:g} mm/min"
-                )
+    feed = bench.feed_mm_min
+    for i in axes:
+        rate = limits.axes[i].max_rate_mm_min
+        if rate is not None and feed > rate * (1 + 1e-9):
+            setting = f" ({limits.rate_settings[i]})" if limits.rate_settings else ""
+            warnings.append(
+                f"stage feed_mm_min {feed:g} is above axis {AXES[i]}'s max rate "
+                f"{rate:g} mm/min{setting}: {limits.controller} moves it at {rate:g} mm/min"
+            )
     return problems, warnings
 
 
 def check_controller(campaign: CampaignConfig, plan: Plan, bench: BenchConfig) -> None:
-    """``orthod check`` on a hardware bench: read the controller's ``$$`` (opening
-    its port gently; nothing moves, unlocks or resets) and add what it forbids to
-    ``plan``. An unreachable controller is a note: ``run`` checks again."""
+    """``orthod check`` on a hardware bench: read the controller's limits (opening
+    its port gently; nothing moves, unlocks or resets) and add what they forbid
+    to ``plan``. An unreachable controller is a note: ``run`` checks again."""
     from drivers.errors import DeviceError
     from orthod.campaign.bench_access import open_bench
 

@@ -53,11 +53,13 @@ def _fmt(value: float | None) -> str:
     return "   —(out of range)" if value is None else f"{value:+12.4f} mm"
 
 
-def _print(doc: dict[str, Any], as_json: bool) -> None:
+def _print(doc: dict[str, Any], as_json: bool, stage_position: str) -> None:
+    """Print one reading; ``stage_position`` names the stage's position in its
+    controller's words (:attr:`drivers.base.Stage.position_name`)."""
     if as_json:
         typer.echo(json.dumps(doc))
         return
-    titles = {"sensors": "sensors", "encoders": "encoders", "stage": "stage (GRBL MPos)"}
+    titles = {"sensors": "sensors", "encoders": "encoders", "stage": f"stage ({stage_position})"}
     for section, title in titles.items():
         if section in doc:
             typer.echo(f"{title}:")
@@ -68,7 +70,7 @@ def _print(doc: dict[str, Any], as_json: bool) -> None:
 def _finish(bench: Bench, as_json: bool) -> None:
     """Read, print, and exit 1 naming any sensor out of range."""
     doc, problems = read_bench(bench)
-    _print(doc, as_json)
+    _print(doc, as_json, bench.stage.position_name if bench.stage is not None else "")
     for problem in problems:
         _err(f"error: {problem}")
     if problems:
