@@ -13,7 +13,9 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from drivers.analog import check_model, preset_scale, reading_resolution_mm
-from drivers.config import check_travel
+from drivers.base import StageLimits
+from drivers.settings import check_travel
+from sim_backends.controllers import ControllerName, sim_controller
 from sim_backends.wire.faults import WireFaults
 
 
@@ -55,16 +57,37 @@ class SimStageConfig(_Strict):
         0.05, ge=0, le=3600.0, description="time for vibration to die out after a move"
     )
     home_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    # The controller (docs/reference.md §7): the wire GRBL reports these in $100–$102,
-    # $110–$112, $120–$122 and $20; positions are whole steps.
-    steps_per_mm: float = Field(1000.0, gt=0, description="motor steps per mm, every axis")
-    max_rate_mm_min: float = Field(1000.0, gt=0, description="GRBL's $11x: F is clamped to it")
-    accel_mm_s2: float = Field(50.0, gt=0, description="GRBL's $12x: acceleration, mm/s²")
+    # The physical stage's drive (docs/reference.md §7): the controller named by
+    # `controller` reports these in its own terms (GRBL: $100-$102, $110-$112,
+    # $120-$122, $20); positions are whole motor steps.
+    controller: ControllerName = Field(
+        "grbl",
+        description="the controller driving the stage, whose protocol the wire simulator "
+        "speaks (orthod simbench) and whose limits check and run apply: grbl | zaber | klipper",
+    )
+    steps_per_mm: float = Field(
+        1000.0, gt=0, description="motor (micro)steps per mm, every axis: the step grid"
+    )
+    max_rate_mm_min: float = Field(
+        1000.0, gt=0, description="the stage's top speed, mm/min: a faster feed is clamped to it"
+    )
+    accel_mm_s2: float = Field(50.0, gt=0, description="the drive's acceleration, mm/s²")
     soft_limits: bool = Field(
         False,
-        description="true: the wire GRBL has $20=1 over its own negative machine space, "
-        "[−$13x, 0] with $13x = the travel length (travel_mm must lie in it)",
+        description="true: the controller enforces the travel as its own limits and refuses "
+        "(or alarms on) a move outside them; for GRBL that is $20=1 over its negative "
+        "machine space [−$13x, 0], $13x the travel length (travel_mm must lie in it)",
     )
+
+    @field_validator("controller")
+    @classmethod
+    def _simulated(cls, v: str) -> str:
+        sim_controller(v)  # ValueError naming the simulated ones
+        return v
+
+    def controller_limits(self) -> StageLimits:
+        """What the controller (``controller``) reports for this physical stage."""
+        return sim_controller(self.controller).limits(self)
 
     _travel = field_validator("travel_mm")(classmethod(lambda cls, v: check_travel(v)))
 

@@ -19,10 +19,11 @@ from drivers.base import (
     DisplacementSensors,
     LinearEncoders,
     Stage,
+    StageLimits,
     Vec3,
     vec3,
 )
-from drivers.errors import StageError
+from drivers.errors import MoveStopped
 from sim_backends.bench import BenchModel
 from sim_backends.config import SimConfig
 from sim_backends.steps import lround
@@ -73,7 +74,16 @@ class SimEncoders(LinearEncoders):
 
 
 class SimStage(Stage):
+    """The simulated physical stage, driven in-process (no controller protocol).
+
+    Its limits are those its controller (``sim.stage.controller``) would
+    report for it, as the wire simulator of that controller does.
+    """
+
     name = "sim-stage"
+    controller_name = "simulated controller"
+    position_name = "commanded position"
+    can_home = True
 
     def __init__(self, model: BenchModel, clock: Clock) -> None:
         self.model = model
@@ -87,7 +97,13 @@ class SimStage(Stage):
         pass
 
     def home(self) -> None:
+        """Move to ``sim.stage.home_mm`` (the simulated switches' position)."""
         self.move_to(vec3(self.model.cfg.stage.home_mm))
+        self.emit_event("homed")
+
+    def limits(self) -> StageLimits:
+        """What ``sim.stage.controller`` reports for this stage (sim_backends.controllers)."""
+        return self.model.cfg.stage.controller_limits()
 
     def step_mm(self) -> Vec3:
         """One step (mm) of every axis: ``1 / sim.stage.steps_per_mm``."""
@@ -112,7 +128,7 @@ class SimStage(Stage):
             elapsed += step
             if self._halt.is_set():
                 self.model.halt(start, elapsed / duration)
-                raise StageError("motion stopped (feed hold)", device=self.name)
+                raise MoveStopped("motion stopped (feed hold)", device=self.name)
 
     def position(self) -> Vec3:
         c = self.model.commanded

@@ -29,17 +29,13 @@ module's period in wall seconds, ``sim.sensors.sample_period_s × time_scale``
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 from drivers.base import AXES, Clock
-from drivers.config import (
-    BusConfig,
-    DroAsciiConfig,
-    GrblConfig,
-    HgcModbusAiConfig,
-    ModbusCounterConfig,
-)
+from drivers.registry import settings_model
+from drivers.settings import BusConfig
 from sim_backends.bench import BenchModel
 from sim_backends.config import SimConfig
 from sim_backends.wire.dro import DroEmulator
@@ -49,6 +45,97 @@ from sim_backends.wire.modbus import AnalogInputModule, CounterModule, ModbusLin
 
 #: model seconds per wall second when time_scale is 0: settling is always over
 _INSTANT_RATE = 1e9
+
+
+class StageServer(Protocol):
+    """A wire emulator of a stage controller, serving the bench's physical model."""
+
+    @property
+    def url(self) -> str:
+        """Where its clients reach it (``socket://127.0.0.1:PORT``, ``http://…``)."""
+        ...
+
+    def start(self) -> object: ...
+    def stop(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class WireController:
+    """How a simulated bench serves one stage controller (``sim.stage.controller``).
+
+    - ``build(wire, port)``: the emulator on ``port`` (0: a free one), driven by
+      ``wire.model`` and ``wire.clock``, with ``wire.faults``, ``wire.options``;
+    - ``bench_section(wire, server)``: (buses, stage): the ``buses:`` entries the
+      real driver needs (empty for a driver with its own transport) and its
+      ``stage:`` section, pointed at ``server`` (validated with the driver's
+      own settings model by :meth:`WireBench.bench_dict`);
+    - ``set_faults(server, faults)``: give it its part of new WireFaults.
+    """
+
+    build: Callable[[WireBench, int], StageServer]
+    bench_section: Callable[
+        [WireBench, StageServer], tuple[dict[str, dict[str, Any]], dict[str, Any]]
+    ]
+    set_faults: Callable[[StageServer, WireFaults], None]
+
+
+def _grbl_build(wire: WireBench, port: int) -> StageServer:
+    st = wire.sim.stage
+    return GrblEmulator(
+        wire.model,
+        settings=BoardSettings(
+            steps_per_mm=st.steps_per_mm,
+            max_rate_mm_min=st.max_rate_mm_min,
+            accel_mm_s2=st.accel_mm_s2,
+            soft_limits=st.soft_limits,
+            homing_enabled=wire.options.homing_enabled or st.soft_limits,
+            reset_on_open=wire.options.grbl_resets_on_open,
+        ),
+        clock=wire.clock,
+        faults=wire.faults.grbl,
+        seed=wire.seed,
+        host=wire.host,
+        port=port,
+    )
+
+
+def _grbl_section(
+    wire: WireBench, server: StageServer
+) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
+    st = wire.sim.stage
+    buses = {"motion": {"port": server.url, "baudrate": 115200, "timeout_s": 1.0}}
+    stage = {
+        "driver": "grbl",
+        "bus": "motion",
+        "feed_mm_min": st.feed_mm_min,
+        "travel_mm": {ax: list(st.travel_mm[ax]) for ax in AXES},
+        "home_on_start": False,
+    }
+    return buses, stage
+
+
+def _grbl_faults(server: StageServer, faults: WireFaults) -> None:
+    if isinstance(server, GrblEmulator):
+        server.faults = faults.grbl
+
+
+#: sim.stage.controller -> its wire emulator. The zaber and klipper rows come with
+#: their emulators (sim_backends/wire/zaber*, klipper*); sim_backends.controllers
+#: holds the matching row of what each reports.
+WIRE_CONTROLLERS: dict[str, WireController] = {
+    "grbl": WireController(_grbl_build, _grbl_section, _grbl_faults),
+}
+
+
+def wire_controller(name: str) -> WireController:
+    """The wire emulator of controller ``name``; ValueError naming the served ones."""
+    try:
+        return WIRE_CONTROLLERS[name]
+    except KeyError:
+        raise ValueError(
+            f"sim.stage.controller {name!r} has no wire simulator yet (served: "
+            f"{', '.join(sorted(WIRE_CONTROLLERS))})"
+        ) from None
 
 
 class ScaledWallClock(Clock):
@@ -136,22 +223,10 @@ class WireBench:
             host=host,
             port=base or 0,
         )
-        self.grbl = GrblEmulator(
-            self.model,
-            settings=BoardSettings(
-                steps_per_mm=sim.stage.steps_per_mm,
-                max_rate_mm_min=sim.stage.max_rate_mm_min,
-                accel_mm_s2=sim.stage.accel_mm_s2,
-                soft_limits=sim.stage.soft_limits,
-                homing_enabled=opts.homing_enabled or sim.stage.soft_limits,
-                reset_on_open=opts.grbl_resets_on_open,
-            ),
-            clock=self.clock,
-            faults=faults.grbl,
-            seed=seed,
-            host=host,
-            port=(base + 1) if base else 0,
-        )
+        self.seed = seed
+        self.controller = wire_controller(sim.stage.controller)
+        #: the stage controller's emulator (the one sim.stage.controller names)
+        self.stage_server: StageServer = self.controller.build(self, (base + 1) if base else 0)
         self.dro: DroEmulator | None = None
         if sim.encoders.enabled and opts.encoders == "dro-ascii":
             self.dro = DroEmulator(
@@ -170,7 +245,7 @@ class WireBench:
         self.faults = faults
         self.rs485.sensor_faults = faults.sensors
         self.rs485.encoder_faults = faults.encoders
-        self.grbl.faults = faults.grbl
+        self.controller.set_faults(self.stage_server, faults)
         if self.dro is not None:
             self.dro.faults = faults.dro
 
@@ -181,7 +256,7 @@ class WireBench:
             return self
         try:
             self.rs485.start()
-            self.grbl.start()
+            self.stage_server.start()
             if self.dro is not None:
                 self.dro.start()
         except BaseException:
@@ -192,7 +267,8 @@ class WireBench:
 
     def stop(self) -> None:
         """Stop every simulator (idempotent); closes their sockets and joins their threads."""
-        for server in (self.dro, self.grbl, self.rs485):
+        self.stage_server.stop()
+        for server in (self.dro, self.rs485):
             if server is not None:
                 server.stop()
         self._started = False
@@ -204,6 +280,16 @@ class WireBench:
         self.stop()
 
     @property
+    def grbl(self) -> GrblEmulator:
+        """The GRBL emulator (a bench whose ``sim.stage.controller`` is grbl)."""
+        if not isinstance(self.stage_server, GrblEmulator):
+            raise AttributeError(
+                f"this simulated bench's stage controller is {self.sim.stage.controller}, "
+                "not grbl (see stage_server)"
+            )
+        return self.stage_server
+
+    @property
     def sample_period_s(self) -> float:
         """The analog-input module's conversion period in wall seconds (what its
         clients' bench file says)."""
@@ -213,7 +299,7 @@ class WireBench:
     @property
     def urls(self) -> dict[str, str]:
         """Bus name → ``socket://127.0.0.1:PORT`` of each simulator."""
-        out = {"rs485": self.rs485.url, "motion": self.grbl.url}
+        out = {"rs485": self.rs485.url, "motion": self.stage_server.url}
         if self.dro is not None:
             out["dro"] = self.dro.url
         return out
@@ -236,8 +322,9 @@ class WireBench:
                 "timeout_s": opts.timeout_s,
                 "retries": opts.retries,
             },
-            "motion": {"port": self.grbl.url, "baudrate": 115200, "timeout_s": 1.0},
         }
+        stage_buses, stage = self.controller.bench_section(self, self.stage_server)
+        buses.update(stage_buses)
         sensors = {
             "driver": "hgc-modbus-ai",
             "bus": "rs485",
@@ -265,24 +352,13 @@ class WireBench:
         elif self.dro is not None:
             buses["dro"] = {"port": self.dro.url, "baudrate": 9600, "timeout_s": 0.5}
             encoders = {"driver": "dro-ascii", "bus": "dro"}
-        stage = {
-            "driver": "grbl",
-            "bus": "motion",
-            "feed_mm_min": sim.stage.feed_mm_min,
-            "travel_mm": {ax: list(sim.stage.travel_mm[ax]) for ax in AXES},
-            "home_on_start": False,
-        }
         out: dict[str, Any] = {"name": f"{self.name}-wire", "buses": buses, "sensors": sensors}
         if encoders is not None:
             out["encoders"] = encoders
         out["stage"] = stage
         for bus in buses.values():
             BusConfig.model_validate(bus)
-        HgcModbusAiConfig.model_validate(sensors)
-        if encoders is not None:
-            model = (
-                ModbusCounterConfig if encoders["driver"] == "modbus-counter" else DroAsciiConfig
-            )
-            model.model_validate(encoders)
-        GrblConfig.model_validate(stage)
+        for section in (sensors, encoders, stage):
+            if section is not None:
+                settings_model(str(section["driver"])).model_validate(section)
         return out

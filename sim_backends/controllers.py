@@ -1,0 +1,78 @@
+"""The controllers a simulated stage can be driven by (``sim.stage.controller``).
+
+The simulated stage is a physical stage (``sim.stage``: travel, motor step,
+top speed, acceleration, whether the controller enforces the travel as its
+own limits). The controller is a choice, and each one here states what it
+would report for that stage, in its own terms: :class:`SimController`.
+``orthod check`` and ``run`` on a simulated bench check a campaign against
+these limits; the wire simulator of the same controller
+(:data:`sim_backends.wire.bench.WIRE_CONTROLLERS`) reports the same numbers
+over its protocol.
+
+Adding a simulated controller: one row in :data:`SIM_CONTROLLERS` here (its
+limits for a physical stage) and one in ``WIRE_CONTROLLERS`` (its wire
+emulator). A controller named in :data:`CONTROLLER_NAMES` but without a row
+is refused when the bench file is loaded, naming what is available.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+from drivers.base import StageLimits
+from drivers.grbl.settings import GrblSettings
+
+if TYPE_CHECKING:  # the settings model imports this table, not the reverse
+    from sim_backends.config import SimStageConfig
+
+#: every controller a bench file may name under ``sim.stage.controller``
+ControllerName = Literal["grbl", "zaber", "klipper"]
+CONTROLLER_NAMES: tuple[str, ...] = ("grbl", "zaber", "klipper")
+
+
+@dataclass(frozen=True)
+class SimController:
+    """One simulated controller: ``limits(stage)`` is what it reports for the physical
+    stage ``stage`` (a :class:`~sim_backends.config.SimStageConfig`)."""
+
+    limits: Callable[[SimStageConfig], StageLimits]
+
+
+def grbl_settings(stage: SimStageConfig, *, homing_enabled: bool = False) -> GrblSettings:
+    """The ``$$`` a GRBL driving this physical stage holds: $100-$102 = the motor
+    steps per mm, $110-$112 its top speed, $120-$122 its acceleration, $130-$132
+    the travel lengths, $20 whether it enforces them (over GRBL's negative
+    machine space [-$13x, 0]), $22 homing."""
+    lengths = tuple(hi - lo for lo, hi in (stage.travel_mm[a] for a in ("x", "y", "z")))
+    return GrblSettings(
+        steps_per_mm=(stage.steps_per_mm,) * 3,
+        max_rate_mm_min=(stage.max_rate_mm_min,) * 3,
+        accel_mm_s2=(stage.accel_mm_s2,) * 3,
+        max_travel_mm=(lengths[0], lengths[1], lengths[2]),
+        soft_limits=stage.soft_limits,
+        homing_enabled=homing_enabled or stage.soft_limits,
+    )
+
+
+def _grbl_limits(stage: SimStageConfig) -> StageLimits:
+    return grbl_settings(stage).limits(f"sim.stage.steps_per_mm {stage.steps_per_mm:g}")
+
+
+#: controller name -> what it reports for a physical stage. The zaber and
+#: klipper rows come with their wire emulators.
+SIM_CONTROLLERS: dict[str, SimController] = {
+    "grbl": SimController(limits=_grbl_limits),
+}
+
+
+def sim_controller(name: str) -> SimController:
+    """The simulated controller ``name``; ValueError naming the available ones."""
+    try:
+        return SIM_CONTROLLERS[name]
+    except KeyError:
+        raise ValueError(
+            f"controller {name!r} has no simulator yet (simulated: "
+            f"{', '.join(sorted(SIM_CONTROLLERS))})"
+        ) from None
