@@ -74,6 +74,17 @@ class GrblFaults(LinkFaults):
     )
 
 
+class ZaberFaults(LinkFaults):
+    """Zaber devices (ASCII): link faults, a stall mid-move, a power-up without reference."""
+
+    stall_at_move: int | None = Field(
+        None, ge=1, description="the n-th move command (1-based, per emulator) stalls halfway (FS)"
+    )
+    unreferenced: bool = Field(
+        False, description="power up without a reference position (WR until homed)"
+    )
+
+
 class WireFaults(_Strict):
     """Fault injection of every wire-level simulator of one bench."""
 
@@ -82,6 +93,7 @@ class WireFaults(_Strict):
     encoders: ModbusFaults = Field(default_factory=ModbusFaults)
     dro: LinkFaults = Field(default_factory=LinkFaults)
     grbl: GrblFaults = Field(default_factory=GrblFaults)
+    zaber: ZaberFaults = Field(default_factory=ZaberFaults)
 
 
 class FaultDice:
@@ -114,3 +126,4 @@ STREAM_SENSORS = 1
 STREAM_ENCODERS = 2
 STREAM_DRO = 3
 STREAM_GRBL = 4
+STREAM_ZABER = 5

@@ -61,18 +61,15 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from pydantic import Field
 
 from drivers.base import Clock
 from sim_backends.bench import BenchModel
 from sim_backends.steps import lround
-from sim_backends.wire.faults import FaultDice, LinkFaults
+from sim_backends.wire.faults import STREAM_ZABER, FaultDice, ZaberFaults
 from sim_backends.wire.grbl.motion import Move
 from sim_backends.wire.lines import SocketLine
 from sim_backends.wire.loopback import LOOPBACK
 
-#: stream of :class:`FaultDice` for the Zaber devices (beside faults.STREAM_*)
-STREAM_ZABER = 5
 #: device units (manual, "Physical Units")
 VELOCITY_UNITS = 1.6384
 ACCEL_MICROSTEPS_S2 = 10000.0 / 1.6384
@@ -83,17 +80,6 @@ HOMING_FLAGS = frozenset({"WR", "WH"})
 SETTINGS = ("pos", "limit.min", "limit.max", "maxspeed", "accel", "resolution")
 
 Layout = Literal["chain", "controller"]
-
-
-class ZaberFaults(LinkFaults):
-    """The Zaber devices: link faults, a stall mid-move, a power-up without reference."""
-
-    stall_at_move: int | None = Field(
-        None, ge=1, description="the n-th move command (1-based, per emulator) stalls halfway"
-    )
-    unreferenced: bool = Field(
-        False, description="power up without a reference position (WR until homed)"
-    )
 
 
 @dataclass
@@ -486,3 +472,32 @@ class ZaberEmulator(SocketLine):
         with self._lock:
             self.advance()
             return any(a.motion is not None for a in self.axes)
+
+
+# -- the row of this controller in a simulated bench (sim.stage.controller: zaber) ------------
+def zaber_layout(wire: object) -> Layout:
+    """How the simulated bench wires its Zaber axes (``WireOptions.zaber_layout``; chain)."""
+    layout = getattr(getattr(wire, "options", None), "zaber_layout", "chain")
+    return "controller" if layout == "controller" else "chain"
+
+
+def bench_stage_section(
+    server: ZaberEmulator, feed_mm_min: float, travel_mm: dict[str, tuple[float, float]]
+) -> tuple[dict[str, dict[str, object]], dict[str, object]]:
+    """(buses, stage): the bench file's ``buses:`` entry and ``stage:`` section of the
+    real ``zaber`` driver pointed at ``server`` (docs/reference.md §12)."""
+    buses: dict[str, dict[str, object]] = {
+        "zaber": {"port": server.url, "baudrate": 115200, "timeout_s": 0.5}
+    }
+    stage: dict[str, object] = {
+        "driver": "zaber",
+        "bus": "zaber",
+        "axes": {
+            name: {"device": ax.device, "axis": ax.number, "microstep_mm": ax.microstep_mm}
+            for name, ax in zip("xyz", server.axes, strict=True)
+        },
+        "feed_mm_min": feed_mm_min,
+        "travel_mm": {a: [float(lo), float(hi)] for a, (lo, hi) in travel_mm.items()},
+        "home_on_start": False,
+    }
+    return buses, stage
