@@ -180,7 +180,15 @@ def test_orthod_simbench_serves_the_zaber_controller(tmp_path: Path) -> None:
     out = tmp_path / "wire.yaml"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "orthod.cli.main", "simbench", str(bench_sim), "--write-bench", str(out)],
+        [
+            sys.executable,
+            "-m",
+            "orthod.cli.main",
+            "simbench",
+            str(bench_sim),
+            "--write-bench",
+            str(out),
+        ],
         cwd=tmp_path,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
