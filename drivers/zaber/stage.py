@@ -199,7 +199,7 @@ class ZaberStage(ZaberSession, Stage):
         self._check_travel_inside_limits(out)
         return out
 
-    def controller_settings(self) -> dict[str, ZaberAxisSettings]:
+    def axis_settings(self) -> dict[str, ZaberAxisSettings]:
         """Every axis's settings as the devices report them (read on first use)."""
         return self._attach()
 
