@@ -74,6 +74,29 @@ class GrblFaults(LinkFaults):
     )
 
 
+class ZaberFaults(LinkFaults):
+    """Zaber devices (ASCII): link faults, a stall mid-move, a power-up without reference."""
+
+    stall_at_move: int | None = Field(
+        None, ge=1, description="the n-th move command (1-based, per emulator) stalls halfway (FS)"
+    )
+    unreferenced: bool = Field(
+        False, description="power up without a reference position (WR until homed)"
+    )
+
+
+class KlipperFaults(_Strict):
+    """The Klipper host behind Moonraker: a shutdown in the middle of a move."""
+
+    shutdown_at_move: int | None = Field(
+        None, ge=1, description="the n-th queued move (1-based) ends half-way in a shutdown"
+    )
+    shutdown_message: str = Field(
+        "MCU 'mcu' shutdown: Timer too close",
+        description="the shutdown's reason, as Klipper reports an MCU fault",
+    )
+
+
 class WireFaults(_Strict):
     """Fault injection of every wire-level simulator of one bench."""
 
@@ -82,6 +105,8 @@ class WireFaults(_Strict):
     encoders: ModbusFaults = Field(default_factory=ModbusFaults)
     dro: LinkFaults = Field(default_factory=LinkFaults)
     grbl: GrblFaults = Field(default_factory=GrblFaults)
+    zaber: ZaberFaults = Field(default_factory=ZaberFaults)
+    klipper: KlipperFaults = Field(default_factory=KlipperFaults)
 
 
 class FaultDice:
@@ -114,3 +139,4 @@ STREAM_SENSORS = 1
 STREAM_ENCODERS = 2
 STREAM_DRO = 3
 STREAM_GRBL = 4
+STREAM_ZABER = 5
