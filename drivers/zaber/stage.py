@@ -75,9 +75,8 @@ class ZaberFault(StageAlarm):
     """A Zaber axis raised a fault (its warning flag) and stopped; ``axis`` is the stage axis."""
 
     def __init__(self, axis: str, flag: str, message: str, **kw: Any) -> None:
-        self.axis = axis
         self.flag = flag
-        super().__init__(0, message, **kw)
+        super().__init__(0, message, axis=axis, **kw)
 
 
 class ZaberLimitError(TravelLimitError):
