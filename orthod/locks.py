@@ -30,8 +30,12 @@ import os
 import sys
 from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from orthod.errors import RunFailed, UserInputError
+
+if TYPE_CHECKING:
+    from orthod.config import BenchConfig
 
 RUN_LOCK_NAME = ".orthod.lock"
 
@@ -175,12 +179,16 @@ def lock_bench(name: str, keys: Iterable[str]) -> BenchLock:
     return BenchLock(held)
 
 
-def bench_keys(cfg: object, bench_file: Path | None, campaign_file: Path | None) -> list[str]:
-    """What identifies a bench for locking: its ports, or a simulated bench's file
-    (an inline simulated bench: its campaign file)."""
-    sim = getattr(cfg, "sim", None)
-    if sim is not None:
+def bench_keys(cfg: BenchConfig, bench_file: Path | None, campaign_file: Path | None) -> list[str]:
+    """What identifies a bench for locking: its ports and the endpoints of devices on
+    their own transport (e.g. a controller's url), or a simulated bench's file (an
+    inline simulated bench: its campaign file)."""
+    if cfg.sim is not None:
         source = bench_file or campaign_file
         return [f"sim:{Path(source).resolve()}"] if source is not None else []
-    buses = getattr(cfg, "buses", {}) or {}
-    return [port_key(bus.port) for bus in buses.values()]
+    keys = [port_key(bus.port) for bus in cfg.buses.values()]
+    for section in (cfg.sensors, cfg.encoders, cfg.stage):
+        endpoint = section.endpoint() if section is not None and section.bus is None else None
+        if endpoint:
+            keys.append(port_key(endpoint))
+    return keys

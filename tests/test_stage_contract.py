@@ -346,3 +346,24 @@ def test_a_misregistered_driver_is_named(monkeypatch) -> None:
 
 def _not_a_stage(cfg: object, bus: object) -> dict[str, str]:
     return {}
+
+
+def test_a_device_on_its_own_transport_is_locked_by_its_endpoint() -> None:
+    from types import SimpleNamespace
+
+    from orthod.locks import bench_keys
+
+    stage = UrlStageConfig.model_validate(
+        {"driver": "url-stage", "url": "HTTP://127.0.0.1:7125", "travel_mm": TRAVEL}
+    )
+    cfg = SimpleNamespace(
+        sim=None,
+        buses={"rs485": BusConfig(port="socket://127.0.0.1:5020")},
+        sensors=None,
+        encoders=None,
+        stage=stage,
+    )
+    assert bench_keys(cfg, None, None) == [  # type: ignore[arg-type]
+        "socket://127.0.0.1:5020",
+        "http://127.0.0.1:7125",
+    ]
