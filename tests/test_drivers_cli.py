@@ -274,6 +274,27 @@ def test_sim_bench_read_and_move(tmp_path, capsys) -> None:
     assert code == 2 and "z=51.0000" in err
 
 
+def test_read_titles_the_stage_position_in_its_controllers_words(tmp_path, capsys) -> None:
+    bench = tmp_path / "sim.yaml"
+    bench.write_text(SIM_BENCH)
+    code, out, err = run_cli(["read", str(bench)], capsys)
+    assert code == 0, err
+    assert "stage (commanded position):" in out  # SimStage.position_name
+
+
+def test_home_on_a_stage_that_cannot_home_is_refused_naming_it(
+    tmp_path, capsys, monkeypatch
+) -> None:
+    from sim_backends.devices import SimStage
+
+    monkeypatch.setattr(SimStage, "can_home", False)
+    bench = tmp_path / "sim.yaml"
+    bench.write_text(SIM_BENCH)
+    code, _, err = run_cli(["home", str(bench)], capsys)
+    assert code == 2
+    assert "stage: its controller (simulated controller) has no homing cycle" in err
+
+
 def test_hardware_example_bench_file_is_valid() -> None:
     from orthod.config import load_bench
 

@@ -367,3 +367,10 @@ def test_a_device_on_its_own_transport_is_locked_by_its_endpoint() -> None:
         "socket://127.0.0.1:5020",
         "http://127.0.0.1:7125",
     ]
+
+
+def test_grbl_declares_what_it_has() -> None:
+    from drivers.grbl.stage import GrblStage
+
+    assert (GrblStage.controller_name, GrblStage.position_name) == ("GRBL", "GRBL MPos")
+    assert GrblStage.can_home is True

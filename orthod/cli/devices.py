@@ -178,6 +178,12 @@ def home_cmd(bench_file: BenchArg, as_json: JsonOpt = False, wire_log: WireLogOp
         if bench.stage is None:
             _err(f"error: {bench_file}: stage: the bench has no stage to home")
             raise typer.Exit(2)
+        if not bench.stage.can_home:
+            _err(
+                f"error: {bench_file}: stage: its controller "
+                f"({bench.stage.controller_name}) has no homing cycle orthod can run"
+            )
+            raise typer.Exit(2)
         bench.stage.home()
         if not as_json:
             _err("homed")
