@@ -132,3 +132,26 @@ def test_drivers_import_nothing_of_orthod() -> None:
         tree = ast.parse(path.read_text(encoding="utf-8"))
         bad = sorted(m for m in _imports(tree, package) if m.split(".")[0] == "orthod")
         assert bad == [], f"{name} imports {bad}"
+
+
+def test_every_registered_settings_module_is_light() -> None:
+    """Loading a bench file imports every registered settings model: none of them
+    may pull in a transport or protocol library (drivers/registry.py)."""
+    import json
+    import subprocess
+    import sys
+
+    modules = sorted({reg.settings.partition(":")[0] for reg in DRIVERS.values()})
+    code = (
+        "import sys, json\n"
+        + "".join(f"import {m}\n" for m in modules)
+        + "print(json.dumps(sorted(sys.modules)))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT
+    ).stdout
+    loaded = json.loads(out)
+    heavy = ("serial", "pymodbus", "httpx", "requests", "urllib3", "numpy")
+    assert [m for m in loaded if m.split(".")[0] in heavy] == []
+    # and no device module: a settings module imports its settings only
+    assert "drivers.bus" not in loaded and "drivers.grbl.stage" not in loaded

@@ -374,3 +374,19 @@ def test_grbl_declares_what_it_has() -> None:
 
     assert (GrblStage.controller_name, GrblStage.position_name) == ("GRBL", "GRBL MPos")
     assert GrblStage.can_home is True
+
+
+def test_simbench_refuses_a_controller_without_a_wire_simulator(
+    tmp_path, capsys, monkeypatch
+) -> None:
+    from orthod.cli.main import main
+    from sim_backends.wire import bench as wire_bench
+
+    monkeypatch.delitem(wire_bench.WIRE_CONTROLLERS, "grbl")
+    bench = tmp_path / "sim.yaml"
+    bench.write_text("name: s\nsim: {stage: {controller: grbl}}\n")
+    code = main(["simbench", str(bench), "--write-bench", str(tmp_path / "w.yaml")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "sim.stage.controller 'grbl' has no wire simulator yet" in err
+    assert not (tmp_path / "w.yaml").exists()

@@ -57,7 +57,7 @@ def simbench(
     ),
 ) -> None:
     """Serve a simulated bench's devices over their real protocols on 127.0.0.1."""
-    from sim_backends.wire.bench import WireBench, WireOptions
+    from sim_backends.wire.bench import WireBench, WireOptions, wire_controller
 
     cfg = load_bench(bench_sim)
     if cfg.sim is None:
@@ -65,6 +65,10 @@ def simbench(
             f"{bench_sim}: sim: a simulated bench (with a sim: mapping) is needed; "
             "this one describes real hardware"
         )
+    try:
+        wire_controller(cfg.sim.stage.controller)
+    except ValueError as exc:
+        raise UserInputError(f"{bench_sim}: {exc}") from None
     options = WireOptions(
         encoders=encoders,
         word_order=word_order,
