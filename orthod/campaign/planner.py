@@ -41,7 +41,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from drivers.base import AXES, Vec3, vec3
+from drivers.base import AXES, StageLimits, Vec3, vec3
 from orthod.campaign.plan import build_plan, check_travel
 from orthod.campaign.timing import Timing, campaign_time, timing_of_bench
 from orthod.config import AXIS_DIRECTIONS, BenchConfig, CampaignConfig
@@ -174,9 +174,9 @@ def inputs_of_bench(
     bench: BenchConfig,
     bench_ref: str | BenchConfig,
     *,
-    stage_settings: Any = None,
+    limits: StageLimits | None = None,
 ) -> PlanInputs:
-    """The plan's inputs from the bench file (and, on hardware, the controller's ``$$``)."""
+    """The plan's inputs from the bench file (and, on hardware, the controller's limits)."""
     from drivers.analog import HGC_MODELS
 
     src: dict[str, Sourced] = {}
@@ -256,11 +256,11 @@ def inputs_of_bench(
         src["settle_s"] = Sourced(settle, "the campaign default (a pilot run says better)")
         calibrate = bench.encoders is not None
         mis = math.radians(1.0)
-        steps = getattr(stage_settings, "step_mm", None)
+        steps = limits.step_mm if limits is not None else None
         step = min(steps) if steps else 0.001
         positioning = 0.0
         src["positioning_sd_mm"] = Sourced(0.0, "unknown on hardware: a pilot run's noise has it")
-    timing = timing_of_bench(bench, probe, stage_settings)
+    timing = timing_of_bench(bench, probe, limits)
     src["timing"] = Sourced(timing.sources, "the time model of orthod check")
     src["read_period_s"] = Sourced(timing.read_period_s, "the bench's sample_period_s")
     tol = max(0.001, step)

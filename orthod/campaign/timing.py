@@ -22,11 +22,10 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
 
 import numpy as np
 
-from drivers.base import AXES, Stage, Vec3, move_time_s, vec3
+from drivers.base import AXES, Stage, StageLimits, Vec3, move_time_s, vec3
 from orthod.campaign.plan import Plan, read_spacing_s
 from orthod.campaign.positioning import Positioner
 from orthod.config import BenchConfig, CampaignConfig
@@ -361,8 +360,8 @@ def timing_of_hardware(
     channels = [c.channel for c in sensors.channels.values()]
     read_s = _modbus_read_s(bus.baudrate or 9600, max(channels) - min(channels) + 1)
     enc_s = 0.0
-    if bench.encoders is not None:
-        ebus = bench.buses[bench.encoders.bus]
+    ebus = bench.buses.get(bench.encoders.bus) if bench.encoders and bench.encoders.bus else None
+    if ebus is not None and bench.encoders is not None:
         # three signed 32-bit counters (6 registers), or a DRO's ASCII line (~40 bytes)
         if bench.encoders.driver == "modbus-counter":
             enc_s = _modbus_read_s(ebus.baudrate or 9600, 6)
@@ -403,28 +402,30 @@ def timing_of_hardware(
     )
 
 
-def timing_of_bench(bench: BenchConfig, campaign: CampaignConfig, settings: Any = None) -> Timing:
+def _per_axis(limits: StageLimits, name: str) -> Vec3 | None:
+    """One per-axis field of the controller's limits, when every axis states it."""
+    values = [getattr(a, name) for a in limits.axes]
+    return None if any(v is None for v in values) else vec3(values)
+
+
+def timing_of_bench(
+    bench: BenchConfig, campaign: CampaignConfig, limits: StageLimits | None = None
+) -> Timing:
     """The bench's timing: a simulated bench's keys, or a hardware bench's buses and,
-    with the controller's ``settings`` read (its ``$$``: ``max_rate_mm_min``,
-    ``accel_mm_s2``, ``step_mm`` per axis), its rates and accelerations."""
+    with the controller's ``limits`` read (:meth:`drivers.base.Stage.limits`: per axis
+    the max rate, the acceleration, the step), its rates and accelerations."""
     if bench.sim is not None:
         return timing_of_sim(bench, campaign)
-    if settings is None:
+    if limits is None:
         return timing_of_hardware(bench, campaign)
     return timing_of_hardware(
         bench,
         campaign,
-        max_rate_mm_min=vec3(settings.max_rate_mm_min),
-        accel_mm_s2=vec3(settings.accel_mm_s2),
-        step_mm=vec3(settings.step_mm),
-        source="the connected controller's max rates, accelerations and steps",
+        max_rate_mm_min=_per_axis(limits, "max_rate_mm_min"),
+        accel_mm_s2=_per_axis(limits, "accel_mm_s2"),
+        step_mm=limits.step_mm,
+        source=f"{limits.controller}'s max rates, accelerations and steps ({limits.source})",
     )
-
-
-def controller_settings(stage: Stage | None) -> Any:
-    """A connected stage's controller settings (GRBL's ``$$``), or None."""
-    settings_of = getattr(stage, "controller_settings", None)
-    return settings_of() if settings_of is not None else None
 
 
 def start_of(bench: BenchConfig) -> Vec3 | None:
@@ -453,7 +454,6 @@ __all__ = [
     "Motion",
     "Timing",
     "campaign_time",
-    "controller_settings",
     "set_duration",
     "start_of",
     "timing_of_bench",

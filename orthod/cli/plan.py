@@ -30,18 +30,17 @@ def _pairs(text: str) -> list[str]:
     return sorted(set(out), key=ALL_PAIRS.index)
 
 
-def _controller_settings(bench: Any) -> Any:
-    """A hardware bench's controller settings (``$$``), read without moving anything."""
+def _controller_limits(bench: Any) -> Any:
+    """A hardware bench's controller limits, read without moving anything."""
     from drivers.errors import DeviceError
     from orthod.campaign.bench_access import open_bench
-    from orthod.campaign.timing import controller_settings
 
     try:
         with open_bench(bench) as hw:
-            return controller_settings(hw.stage)
+            return hw.stage.limits() if hw.stage is not None else None
     except DeviceError as exc:
         typer.echo(
-            f"note: the controller's settings could not be read ({exc}); planning with "
+            f"note: the controller's limits could not be read ({exc}); planning with "
             "the bench file's feed only (no acceleration)",
             err=True,
         )
@@ -92,8 +91,8 @@ def plan(
         raise UserInputError(f"--from {from_run}: no such run directory")
     where = output.parent if output is not None else Path.cwd()
     ref = os.path.relpath(bench_file.resolve(), where.resolve())
-    settings = _controller_settings(bench) if bench.sim is None else None
-    inputs = inputs_of_bench(bench, ref, stage_settings=settings)
+    limits = _controller_limits(bench) if bench.sim is None else None
+    inputs = inputs_of_bench(bench, ref, limits=limits)
     if from_run is not None:
         inputs = inputs_from_run(inputs, from_run)
     result = plan_campaign(
