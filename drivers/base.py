@@ -200,8 +200,11 @@ class Stage(ABC):
 
     Attributes the driver sets (usually from its
     :class:`drivers.settings.StageSettings`): ``travel_mm`` (per axis (lo, hi),
-    mm: orthod keeps every target inside), ``feed_mm_min`` (the feed of every
-    move), ``name`` (the device name in errors and events);
+    mm: orthod keeps every target inside; a driver whose settings declare
+    ``travel_from_controller`` and whose section leaves it out provides the
+    controller's own box here, e.g. a property reading :meth:`limits` on first
+    use), ``feed_mm_min`` (the feed of every move), ``name`` (the device name
+    in errors and events);
     ``controller_name`` (class attribute: the controller's name, e.g.
     ``"GRBL"``), ``position_name`` (what :meth:`position` is in the
     controller's words, e.g. ``"GRBL MPos"``).

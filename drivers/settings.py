@@ -126,10 +126,30 @@ class StageSettings(DeviceSettings):
     ``feed_mm_min`` is the feed of every measurement move (mm/min);
     ``travel_mm`` the box (machine coordinates, mm) orthod keeps every target
     in; ``home_on_start`` homes before the first move.
+
+    ``travel_mm`` is required, unless the driver declares
+    ``travel_from_controller = True``: its controller states the box it
+    accepts moves in (``Stage.limits().box_mm``: Zaber's ``limit.min``/
+    ``limit.max``, Klipper's ``axis_minimum``/``axis_maximum``), and a section
+    that leaves ``travel_mm`` out takes that box. Such a stage's
+    ``Stage.travel_mm`` is the controller's box (read on first use).
     """
 
     feed_mm_min: float = Field(300.0, gt=0, le=100_000.0)
-    travel_mm: dict[Literal["x", "y", "z"], Range]
+    travel_mm: dict[Literal["x", "y", "z"], Range] | None = None
     home_on_start: bool = False
+    #: True: a section may leave travel_mm out, the controller's own box is the travel
+    travel_from_controller: ClassVar[bool] = False
 
-    _travel = field_validator("travel_mm")(classmethod(lambda cls, v: check_travel(v)))
+    @field_validator("travel_mm")
+    @classmethod
+    def _travel(cls, v: dict[str, Range] | None) -> dict[str, Range] | None:
+        return None if v is None else check_travel(v)
+
+    @model_validator(mode="after")
+    def _travel_given(self) -> StageSettings:
+        if self.travel_mm is None and not self.travel_from_controller:
+            raise ValueError(
+                "travel_mm: required (this controller does not state the box it accepts moves in)"
+            )
+        return self

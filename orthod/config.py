@@ -192,8 +192,13 @@ class BenchConfig(_Strict):
         return stage
 
     @property
-    def travel_mm(self) -> dict[str, tuple[float, float]]:
-        return {k: (float(v[0]), float(v[1])) for k, v in self.stage_settings.travel_mm.items()}
+    def travel_mm(self) -> dict[str, tuple[float, float]] | None:
+        """The stage's travel, mm per axis; None: the bench file leaves it to the
+        controller (its own box, known once it answers: ``Stage.travel_mm``)."""
+        travel = self.stage_settings.travel_mm
+        if travel is None:
+            return None
+        return {k: (float(v[0]), float(v[1])) for k, v in travel.items()}
 
     @property
     def sample_period_s(self) -> float:

@@ -390,3 +390,55 @@ def test_simbench_refuses_a_controller_without_a_wire_simulator(
     assert code == 2
     assert "sim.stage.controller 'grbl' has no wire simulator yet" in err
     assert not (tmp_path / "w.yaml").exists()
+
+
+# -- a travel left to the controller ---------------------------------------------------
+class BoxStageConfig(StageSettings):
+    """A stage whose controller states the box it accepts moves in."""
+
+    driver: Literal["box-stage"]
+    bus: str
+    travel_from_controller: ClassVar[bool] = True
+
+
+def test_travel_may_be_left_out_only_where_the_controller_states_its_box() -> None:
+    cfg = BoxStageConfig.model_validate({"driver": "box-stage", "bus": "m"})
+    assert cfg.travel_mm is None
+    with pytest.raises(ValidationError, match="travel_mm: required"):
+        BusStageConfig.model_validate({"driver": "bus-stage", "bus": "m"})
+    with pytest.raises(ValidationError, match="lower limit must be below upper"):
+        BoxStageConfig.model_validate(
+            {"driver": "box-stage", "bus": "m", "travel_mm": {**TRAVEL, "x": (5.0, 1.0)}}
+        )
+
+
+class _TravelLeftToController:
+    """The two things check_stage_limits reads of a bench whose travel_mm is left out."""
+
+    travel_mm = None
+    feed_mm_min = 300.0
+
+
+def test_a_travel_left_to_the_controller_checks_every_point_against_its_box() -> None:
+    campaign = _campaign(0.001)
+    plan = _plan(campaign)
+    bench: Any = _TravelLeftToController()
+    inside = StageLimits.uniform(AxisLimits(box_mm=(0.0, 50.0)), controller="the device")
+    assert check_stage_limits(campaign, plan, bench, inside) == ([], [])
+    tight = StageLimits.uniform(AxisLimits(box_mm=(0.0, 15.0)), controller="the device")
+    problems, _ = check_stage_limits(campaign, plan, bench, tight)
+    assert problems == [
+        "trajectory 'x' point 2 (20.0000, 10.0000, 10.0000): x=20.0000 mm outside "
+        "travel_mm.x [0, 15]",
+        "trajectory 'y' point 2 (10.0000, 20.0000, 10.0000): y=20.0000 mm outside "
+        "travel_mm.y [0, 15]",
+    ]
+    no_box = StageLimits.uniform(AxisLimits(step_mm=0.001), controller="the device")
+    assert check_stage_limits(campaign, plan, bench, no_box)[0] == [
+        "stage travel_mm: not given, and the device states no box it accepts moves in on "
+        "x, y, z; give travel_mm in the bench file"
+    ]
+    assert check_stage_limits(campaign, plan, bench, None)[0] == [
+        "stage travel_mm: not given, and the controller states no box it accepts moves "
+        "in; give travel_mm in the bench file"
+    ]

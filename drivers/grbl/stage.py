@@ -91,6 +91,8 @@ class GrblStage(GrblSession, Stage):
     def from_config(
         cls, cfg: GrblConfig, bus: Bus, *, name: str = "stage", clock: Clock | None = None
     ) -> GrblStage:
+        if cfg.travel_mm is None:  # GrblConfig requires it (travel_from_controller False)
+            raise ValueError("a GRBL stage needs travel_mm")
         return cls(
             bus,
             travel_mm={k: (float(v[0]), float(v[1])) for k, v in cfg.travel_mm.items()},

@@ -335,7 +335,13 @@ def check_campaign(
 
     With ``command_for`` every check applies to the commands C·t (docs/reference.md §4)."""
     plan = build_plan(campaign, command_for)
-    plan.problems.extend(check_travel(plan, bench.travel_mm))
+    if bench.travel_mm is not None:
+        plan.problems.extend(check_travel(plan, bench.travel_mm))
+    else:
+        plan.notes.append(
+            "travel_mm is the controller's own box: every point is checked against it "
+            "when the controller answers (orthod check reads it, run checks at its start)"
+        )
     if bench.sim is not None:
         from drivers.analog import HGC_MODELS
         from sim_backends.bench import BenchModel, predict_readings_mm

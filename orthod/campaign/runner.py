@@ -280,16 +280,15 @@ def _prepare_hardware(
                 )
             bench.stage.connect()
             limits = limits_of_stage(bench.stage)
-            if limits is not None:
-                problems, warnings = check_stage_limits(loaded.campaign, plan, loaded.bench, limits)
-                for warning in warnings:
-                    store.event("warning", message=warning)
-                if problems:
-                    store.event("stop", status="failed", reason="; ".join(problems))
-                    raise UserInputError(
-                        f"{loaded.path}: the controller cannot run this campaign; nothing "
-                        "was moved:\n  " + "\n  ".join(problems)
-                    )
+            problems, warnings = check_stage_limits(loaded.campaign, plan, loaded.bench, limits)
+            for warning in warnings:
+                store.event("warning", message=warning)
+            if problems:
+                store.event("stop", status="failed", reason="; ".join(problems))
+                raise UserInputError(
+                    f"{loaded.path}: the controller cannot run this campaign; nothing "
+                    "was moved:\n  " + "\n  ".join(problems)
+                )
         if first_run:
             problems = _preflight_hardware(bench, loaded.bench, plan, store)
             if problems:

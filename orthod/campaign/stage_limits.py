@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from drivers.base import AXES, Stage, StageLimits
-from orthod.campaign.plan import Plan
+from orthod.campaign.plan import Plan, check_travel
 from orthod.config import BenchConfig, CampaignConfig
 
 Box = dict[str, tuple[float, float]]
@@ -51,11 +51,23 @@ def _box_text(box: Box) -> str:
 
 
 def check_stage_limits(
-    campaign: CampaignConfig, plan: Plan, bench: BenchConfig, limits: StageLimits
+    campaign: CampaignConfig, plan: Plan, bench: BenchConfig, limits: StageLimits | None
 ) -> tuple[list[str], list[str]]:
-    """(problems, warnings): the step grid, the controller's box, the feed against the rates."""
+    """(problems, warnings): the step grid, the controller's box, the feed against the rates.
+
+    ``limits`` None: the controller states none (only a travel left to it is a
+    problem then). A bench whose ``travel_mm`` is left to the controller has
+    every point checked against the controller's box instead.
+    """
     problems: list[str] = []
     warnings: list[str] = []
+    if limits is None:
+        if bench.travel_mm is None:
+            problems.append(
+                "stage travel_mm: not given, and the controller states no box it accepts "
+                "moves in; give travel_mm in the bench file"
+            )
+        return problems, warnings
     tol = campaign.acquisition.position_tolerance_mm
     axes = moved_axes(plan)
     for i in axes:
@@ -66,9 +78,18 @@ def check_stage_limits(
                 f"{AXES[i]} ({step:.6g} mm = 1/{1 / step:g} steps/mm, {limits.source}): the "
                 f"controller moves in whole steps; set it to at least {step:.6g} mm"
             )
-    travel: Box = {a: (float(v[0]), float(v[1])) for a, v in bench.travel_mm.items()}
     box = limits.box_mm
-    if box is not None:
+    if bench.travel_mm is None:
+        missing = [a for a in AXES if box is None or a not in box]
+        if missing:
+            problems.append(
+                f"stage travel_mm: not given, and {limits.controller} states no box it "
+                f"accepts moves in on {', '.join(missing)}; give travel_mm in the bench file"
+            )
+        elif box is not None:
+            problems.extend(check_travel(plan, box))
+    elif box is not None:
+        travel: Box = dict(bench.travel_mm)
         outside = [
             a
             for a in AXES
@@ -107,8 +128,6 @@ def check_controller(campaign: CampaignConfig, plan: Plan, bench: BenchConfig) -
             f"the controller's settings could not be read ({exc}); the step grid and "
             "soft limits are checked when the run starts"
         )
-        return
-    if limits is None:
         return
     problems, warnings = check_stage_limits(campaign, plan, bench, limits)
     plan.problems.extend(problems)

@@ -412,7 +412,19 @@ class Daemon:
         command_for = None
         if frame == "orthogonal" and compensation:
             command_for = self.compensation(compensation).command_for
-        return plan_move(to_mm, frame, command_for, compensation, self.bench_cfg.travel_mm)
+        return plan_move(to_mm, frame, command_for, compensation, self.travel_mm())
+
+    def travel_mm(self) -> dict[str, tuple[float, float]]:
+        """The stage's travel, mm per axis: the bench file's, or (left to the
+        controller) the stage's own box (``Stage.travel_mm``, read from it)."""
+        travel = self.bench_cfg.travel_mm
+        if travel is None and self.bench.stage is not None:
+            travel = {
+                a: (float(lo), float(hi)) for a, (lo, hi) in self.bench.stage.travel_mm.items()
+            }
+        if travel is None:
+            raise ValueError(f"bench {self.bench_cfg.name!r} has no stage")
+        return travel
 
     def split_compensation(self, data: Any) -> tuple[Any, RunCompensation | None]:
         """A submission's campaign, and the run compensation its ``compensation`` key

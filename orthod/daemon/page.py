@@ -129,7 +129,7 @@ def bench_document(daemon: Daemon, campaigns_dir: Path | None) -> dict[str, Any]
         "near_limit_fraction": NEAR_LIMIT_FRACTION,
         "encoders": list(AXES) if bench.encoders is not None else None,
         "stage": (
-            {"travel_mm": {k: list(v) for k, v in daemon.bench_cfg.travel_mm.items()}}
+            {"travel_mm": {k: list(v) for k, v in daemon.travel_mm().items()}}
             if bench.stage is not None
             else None
         ),

@@ -273,7 +273,8 @@ def _bench_travel(run_path: Path) -> tuple[dict[str, tuple[float, float]] | None
         bench = BenchConfig.model_validate(data["bench"])
     except Exception:  # the travel is optional for the transform itself
         return None, None
-    return dict(bench.travel_mm), bench.name
+    travel = bench.travel_mm  # None: the controller's own box, not recorded in the file
+    return (dict(travel) if travel is not None else None), bench.name
 
 
 def _axis_uncertainties(
