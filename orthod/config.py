@@ -247,6 +247,13 @@ class Trajectory(_Strict):
         return tuple(c / norm for c in self.direction)  # type: ignore[return-value]
 
 
+#: until: decided — rounds by default, at most, and the fewest points of a trajectory in
+#: one round (its first look's line must fit with a noise estimate worth the name)
+DEFAULT_LOOKS = 4
+MAX_LOOKS = 10
+MIN_POINTS_PER_ROUND = 5
+
+
 class AcquisitionConfig(_Strict):
     settle_s: float = Field(0.2, ge=0, le=3600.0)
     samples_per_point: int = Field(8, ge=1, le=10000)
@@ -260,6 +267,27 @@ class AcquisitionConfig(_Strict):
         description="2: after each trajectory's last point, go back over its points in "
         "reverse order (ISO 230-2 bidirectional); those rows carry pass 1",
     )
+    until: Literal["complete", "decided"] = Field(
+        "complete",
+        description="decided: acquire in `looks` rounds, each over the whole of every "
+        "trajectory, analyse after each and stop once every pair's verdict is final "
+        "(a group-sequential rule, docs/estimator.md)",
+    )
+    looks: int = Field(
+        DEFAULT_LOOKS,
+        ge=2,
+        le=MAX_LOOKS,
+        description="until: decided — the number of rounds (analyses) the plan is split into",
+    )
+
+    @model_validator(mode="after")
+    def _looks_need_decided(self) -> AcquisitionConfig:
+        if "looks" in self.model_fields_set and self.until != "decided":
+            raise ValueError(
+                "looks: only with until: decided (the rounds a campaign that stops when "
+                "decided is split into); add until: decided or remove looks"
+            )
+        return self
 
 
 class OutputConfig(_Strict):
@@ -301,6 +329,16 @@ class CampaignConfig(_Strict):
             raise ValueError(
                 f"{total} points in all: more than the limit of {MAX_TOTAL_POINTS} per campaign"
             )
+        if self.acquisition.until == "decided":
+            k = self.acquisition.looks
+            for i, t in enumerate(self.trajectories):
+                if t.points // k < MIN_POINTS_PER_ROUND:
+                    raise ValueError(
+                        f"trajectories[{i}] ({t.name!r}) has {t.points} points: in "
+                        f"acquisition.looks: {k} rounds that leaves {t.points // k} in a "
+                        f"round, fewer than {MIN_POINTS_PER_ROUND} (the first look must fit "
+                        f"its line); use at least {MIN_POINTS_PER_ROUND * k} points or fewer looks"
+                    )
         names = [t.name for t in self.trajectories]
         dupes = sorted({n for n in names if names.count(n) > 1})
         if dupes:

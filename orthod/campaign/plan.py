@@ -367,8 +367,15 @@ def check_campaign(
         read_time = 2 * (40 * 11 / baud + 0.005)
         start = None
         module_period = None
+    timed = plan
+    if campaign.acquisition.until == "decided":
+        from orthod.campaign.rounds import in_rounds, round_order
+
+        # the planned maximum: every round, with its own traversal and approaches
+        acq = campaign.acquisition
+        timed = round_order(in_rounds(plan, acq.looks, acq.approach_mm))
     plan.duration_s = estimate_duration(
-        plan, campaign, bench.feed_mm_min, read_time, start, bench.sample_period_s
+        timed, campaign, bench.feed_mm_min, read_time, start, bench.sample_period_s
     )
     plan.warnings.extend(
         sampling_warnings(campaign, read_time, bench.sample_period_s, module_period)

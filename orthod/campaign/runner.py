@@ -18,6 +18,7 @@ import numpy as np
 from drivers.base import Bench
 from drivers.errors import DeviceError, SensorOutOfRange
 from orthod.campaign.bench_access import open_bench
+from orthod.campaign.looks import SequentialLooks
 from orthod.campaign.plan import (
     Plan,
     check_campaign,
@@ -32,6 +33,7 @@ from orthod.campaign.reanalysis import (
     read_run_campaign,
     same_campaign,
 )
+from orthod.campaign.rounds import in_rounds, round_of
 from orthod.campaign.sequencer import Progress, RunControl, Sequencer
 from orthod.config import (
     BenchConfig,
@@ -450,6 +452,14 @@ def execute(
                     status = interrupted_status
                 store.event("stop", status=status, reason=reason)
                 return RunOutcome(status, store.path, None, reason)
+        acq = campaign.acquisition
+        looks: SequentialLooks | None = None
+        rounds = None
+        if acq.until == "decided":
+            rounds = in_rounds(plan, acq.looks, acq.approach_mm)
+            looks = SequentialLooks(
+                campaign, store, rounds, resolution_mm=bench.sensor_resolution_mm
+            )
         seq = Sequencer(
             bench,
             campaign,
@@ -460,6 +470,8 @@ def execute(
             progress=progress,
             read_period_s=loaded.bench.sample_period_s,
             time_offset_s=time_offset_s,
+            rounds=rounds,
+            on_round=looks,
         )
         status = seq.run()
         reason = seq.failure
@@ -467,15 +479,21 @@ def execute(
             status = interrupted_status
         results = None
         if status == "completed":
+            rows = read_samples(store.samples_path)
+            if looks is not None:
+                # the rounds looked at (a decided run's rows are all of them)
+                rows = [r for r in rows if round_of(r.index, acq.looks) < looks.looks_used]
             try:
                 results = analyze(
-                    to_trajectories(read_samples(store.samples_path)),
+                    to_trajectories(rows),
                     campaign.analysis,
                     resolution_mm=bench.sensor_resolution_mm,
                 )
             except EstimationError as exc:
                 store.event("stop", status="failed", reason=f"analysis: {exc}")
                 raise
+            if looks is not None:
+                results = looks.final_results(results)
             results["run"] = {"name": campaign.name, "dir": store.path.name}
             if compensation is not None:
                 results["compensation_applied"] = compensation_applied(compensation)

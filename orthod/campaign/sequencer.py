@@ -24,7 +24,13 @@ import numpy as np
 
 from drivers.base import Bench, DisplacementSensors, Stage, vec3
 from drivers.errors import DeviceError
-from orthod.campaign.plan import Plan, PlannedPoint, approach_point, read_spacing_s
+from orthod.campaign.plan import (
+    Plan,
+    PlannedPoint,
+    PlannedTrajectory,
+    approach_point,
+    read_spacing_s,
+)
 from orthod.campaign.positioning import Positioner
 from orthod.config import CampaignConfig
 from orthod.errors import RunAborted
@@ -109,11 +115,17 @@ class Sequencer:
         device_retries: int = 2,
         read_period_s: float = 0.0,
         time_offset_s: float = 0.0,
+        rounds: list[list[PlannedTrajectory]] | None = None,
+        on_round: Callable[[int], bool] | None = None,
     ) -> None:
         """``done``: the (trajectory, index, pass) already in samples.csv (a resume).
         ``read_period_s``: the sensors' conversion period, which spaces the reads
         of a point. ``time_offset_s``: ``time_s`` of the run's first point taken
-        now (a resume goes on from the run's time, so that time_s stays monotonic)."""
+        now (a resume goes on from the run's time, so that time_s stays monotonic).
+        ``rounds`` (``until: decided``): the plan as rounds of partial trajectories
+        (:mod:`orthod.campaign.rounds`), acquired in turn; after each,
+        ``on_round(j)`` (0-based) is called, and the run ends when it returns True
+        (every pair decided). Progress counts against the whole plan's points."""
         if bench.stage is None or bench.sensors is None:
             raise ValueError(f"bench {bench.name!r}: a campaign needs a stage and sensors")
         self.bench = bench
@@ -129,6 +141,8 @@ class Sequencer:
         self.read_spacing_s = read_spacing_s(read_period_s)
         self.time_offset_s = time_offset_s
         self.failure: str = ""
+        self.rounds = rounds
+        self.on_round = on_round
         if bench.stage is not None:
             self.control.stage_stop = bench.stage.stop
 
@@ -241,36 +255,17 @@ class Sequencer:
             check=self._abort_check,
         )
         total = self.plan.total_points
-        done_count = len(self.done)
+        self._done_count = len(self.done)
+        self._acquired = 0
         wall0 = time.monotonic()
-        acquired = 0
         status: SequenceStatus = "completed"
+        rounds = self.rounds if self.rounds is not None else [self.plan.trajectories]
         try:
-            for traj in self.plan.trajectories:
-                for pass_, points in ((0, traj.points), (1, traj.returns)):
-                    todo = [p for p in points if p.key not in self.done]
-                    if not todo:
-                        continue
-                    self._checkpoint()
-                    tagged: dict[str, Any] = {"trajectory": traj.name, "pass": pass_}
-                    self.store.event("trajectory_start", points=len(todo), **tagged)
-                    self._approach(traj.name, todo[0], traj.direction, pass_)
-                    for p in todo:
-                        self._checkpoint()
-                        sample = self._acquire(p)
-                        self.store.append_sample(sample)
-                        self.done.add(p.key)
-                        acquired += 1
-                        done_count += 1
-                        self.store.notify(
-                            "sample", sample=sample.as_dict(), done=done_count, total=total
-                        )
-                        if self.progress is not None:
-                            rate = (time.monotonic() - wall0) / acquired
-                            self.progress(
-                                Progress(done_count, total, traj.name, rate * (total - done_count))
-                            )
-                    self.store.event("trajectory_end", **tagged)
+            for j, trajectories in enumerate(rounds):
+                for traj in trajectories:
+                    self._trajectory(traj, j, total, wall0)
+                if self.on_round is not None and self.on_round(j):
+                    break
         except RunAborted as exc:
             status = "aborted"
             self.failure = str(exc)
@@ -284,6 +279,32 @@ class Sequencer:
             self._stop_stage()
             raise
         return status
+
+    def _trajectory(self, traj: PlannedTrajectory, round_: int, total: int, wall0: float) -> None:
+        """One (partial) trajectory: its points out, then its returns, those not done yet."""
+        for pass_, points in ((0, traj.points), (1, traj.returns)):
+            todo = [p for p in points if p.key not in self.done]
+            if not todo:
+                continue
+            self._checkpoint()
+            tagged: dict[str, Any] = {"trajectory": traj.name, "pass": pass_}
+            if self.rounds is not None:
+                tagged["round"] = round_ + 1
+            self.store.event("trajectory_start", points=len(todo), **tagged)
+            self._approach(traj.name, todo[0], traj.direction, pass_)
+            for p in todo:
+                self._checkpoint()
+                sample = self._acquire(p)
+                self.store.append_sample(sample)
+                self.done.add(p.key)
+                self._acquired += 1
+                self._done_count += 1
+                done = self._done_count
+                self.store.notify("sample", sample=sample.as_dict(), done=done, total=total)
+                if self.progress is not None:
+                    rate = (time.monotonic() - wall0) / self._acquired
+                    self.progress(Progress(done, total, traj.name, rate * (total - done)))
+            self.store.event("trajectory_end", **tagged)
 
     def _approach(
         self, name: str, first: PlannedPoint, direction: tuple[float, float, float], pass_: int
