@@ -199,3 +199,75 @@ def test_resume_continues_the_rounds_without_losing_or_repeating_a_row(
     assert times == sorted(times)
     assert res["angles"]["xz"]["verdict"] in {"orthogonal", "undecided", "non-orthogonal"}
     assert res["decision"]["looks_planned"] == 4
+
+
+def _doc(verdicts: dict[str, tuple[float, float, str]]) -> dict:
+    angles = {
+        p: {
+            "angle_deg": 90 + dev,
+            "deviation_deg": dev,
+            "deviation_urad": 0.0,
+            "deviation_arcsec": 0.0,
+            "u_deg": big_u / 2,
+            "U_deg": big_u,
+            "k": 2,
+            "verdict": v,
+        }
+        for p, (dev, big_u, v) in verdicts.items()
+    }
+    return {"angles": angles, "threshold_deg": 0.05, "orthogonal": False, "lines": {}}
+
+
+def test_the_summary_states_the_tur_and_the_campaign_that_would_decide_an_undecided_pair() -> None:
+    from orthod.cli.main import format_summary
+
+    doc = _doc(
+        {
+            "xy": (-0.137, 0.054, "non-orthogonal"),
+            "xz": (0.0361, 0.0587, "undecided"),
+            "yz": (0.0, 0.0125, "orthogonal"),
+        }
+    )
+    text = format_summary(doc, run_dir=Path("runs/r1"), bench_file=Path("bench-sim.yaml"))
+    assert "TUR = T/U: xy 0.9, xz 0.9, yz 4.0" in text
+    advice = [line for line in text.splitlines() if line.startswith("xz: undecided")]
+    assert len(advice) == 1
+    # |T − |dev|| = 0.0139°: U must fall below it; T/0.0139 = 3.6 < 4, so the planner's default
+    assert "U < 0.0139°" in advice[0] and "U ≥ T" in advice[0]
+    assert advice[0].endswith("orthod plan bench-sim.yaml --from runs/r1")
+    assert not any(
+        line.startswith(("xy: undecided", "yz: undecided")) for line in text.splitlines()
+    )
+    # nearer the threshold the planner is asked for the TUR that separates it
+    near = format_summary(_doc({"xy": (0.046, 0.02, "undecided")}), run_dir=Path("r"))
+    assert "(TUR ≥ 12.5)" in near and "orthod plan BENCH.yaml --from r --tur 12.5" in near
+
+
+def test_the_report_shows_the_looks_and_the_tur(workdir: Path) -> None:
+    from orthod import report
+
+    _far_bench(workdir, 11)
+    out = execute(load_campaign(_campaign(workdir, "rep", until="decided", looks=4)))
+    res = json.loads((out.run_dir / "results.json").read_text())
+    report.build_report(out.run_dir)
+    page = (out.run_dir / "report.html").read_text()
+    assert "<h2>Looks</h2>" in page and '<p id="tur">TUR = T/U: xy ' in page
+    looks_table = page.split('<table class="looks">', 1)[1].split("</table>", 1)[0]
+    assert looks_table.count("<tr>") == 1 + res["decision"]["looks_used"]  # head + one per look
+    assert "until decided: " in page and "Wang-Tsiatis" in page
+
+
+def test_the_daemon_says_a_decided_run_may_end_early_and_counts_the_planned_maximum(
+    tmp_path: Path,
+) -> None:
+    from orthod.daemon.app import RunOut
+    from orthod.daemon.runs import RunRecord
+
+    def rec(early: bool) -> dict:
+        r = RunRecord("r", "n", "2026-12-18T00:00:00.000Z", tmp_path, "running", 5, 60, "", early)
+        return RunOut.model_validate(r.to_json()).model_dump(mode="json")["progress"]
+
+    assert rec(True) == {"done": 5, "total": 60, "may_end_early": True}
+    assert rec(False) == {"done": 5, "total": 60}  # the SPEC §8 shape, unchanged
+    app_js = (Path(__file__).resolve().parents[1] / "orthod/daemon/static/app.js").read_text()
+    assert "the run may end early" in app_js and "may_end_early" in app_js

@@ -99,8 +99,14 @@ def _root(
 
 
 # -- output helpers ------------------------------------------------------------
-def format_summary(results: dict) -> str:
-    """The table `orthod run` prints: angles, deviations, U, verdicts."""
+def format_summary(
+    results: dict, *, run_dir: Path | None = None, bench_file: Path | None = None
+) -> str:
+    """The table `orthod run` prints: angles, deviations, U, verdicts, the TUR reached,
+    how a run with until: decided stopped, and for each pair U leaves undecided the
+    campaign that would decide it (``run_dir``/``bench_file`` name it; placeholders else)."""
+    from orthod.report.decision import decision_line, tur_line, undecided_advice
+
     if not results["angles"]:  # a partial run with fewer than two usable lines
         rows = [f"no angles: {results.get('reason', 'fewer than two lines')}"]
         rows += [f"  {name}: {n} point(s)" for name, n in results.get("incomplete", {}).items()]
@@ -121,8 +127,17 @@ def format_summary(results: dict) -> str:
         f"(positive: obtuse); U = expanded uncertainty (k = "
         f"{next(iter(results['angles'].values()))['k']})"
     )
+    rows.append(tur_line(results))
+    decided = decision_line(results)
+    if decided is not None:
+        rows.append(decided)
     rows.append(
         f"stage: {results.get('verdict', 'orthogonal' if results['orthogonal'] else 'non-orthogonal')}"
+    )
+    rows += undecided_advice(
+        results,
+        run_dir=str(run_dir) if run_dir is not None else "RUN_DIR",
+        bench_file=str(bench_file) if bench_file is not None else None,
     )
     lines = results["lines"]
     rows.append("")
@@ -239,7 +254,11 @@ def run(
 
             typer.echo(dumps_json(outcome.results))
         else:
-            typer.echo(format_summary(outcome.results))
+            typer.echo(
+                format_summary(
+                    outcome.results, run_dir=outcome.run_dir, bench_file=_bench_arg(loaded)
+                )
+            )
         _build_report(outcome.run_dir)
         return
     _build_report(outcome.run_dir)
@@ -252,6 +271,17 @@ def run(
     err(f"run {outcome.status}: {outcome.reason}")
     err(f"completed points are kept in {outcome.run_dir / 'samples.csv'}")
     raise typer.Exit(1)
+
+
+def _bench_arg(loaded: Any) -> Path | None:
+    """The bench file as the user would name it to ``orthod plan`` (None: inline)."""
+    path: Path | None = loaded.bench_path
+    if path is None:
+        return None
+    try:
+        return path.relative_to(Path.cwd())
+    except ValueError:
+        return path
 
 
 def _build_report(run_dir: Path) -> None:

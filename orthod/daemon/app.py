@@ -28,7 +28,7 @@ from typing import Any, Literal
 from fastapi import Depends, FastAPI, HTTPException, Request
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, SerializerFunctionWrapHandler, model_serializer
 
 from orthod.daemon.core import Daemon
 from orthod.daemon.errors import DaemonError, HardwareFailed
@@ -53,7 +53,19 @@ SSE_COALESCE_S = 0.1
 # -- response and request models (they are the OpenAPI docs) -------------------
 class ProgressOut(BaseModel):
     done: int = Field(description="points acquired")
-    total: int = Field(description="points planned")
+    total: int = Field(description="points planned (until: decided: the planned maximum)")
+    may_end_early: bool | None = Field(
+        None,
+        description="present (true) for a campaign with until: decided: the run ends once "
+        "every pair is decided, possibly before total",
+    )
+
+    @model_serializer(mode="wrap")
+    def _only_when_early(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        out: dict[str, Any] = handler(self)
+        if out.get("may_end_early") is None:
+            out.pop("may_end_early", None)
+        return out
 
 
 class StatusOut(BaseModel):

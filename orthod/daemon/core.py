@@ -109,7 +109,7 @@ class Daemon:
                 return {
                     "state": "paused" if paused else "running",
                     "run": rec.id,
-                    "progress": {"done": rec.done, "total": rec.total},
+                    "progress": rec.progress(),
                 }
             doc: dict[str, Any] = {
                 "state": "error" if self._error else "idle",
@@ -189,6 +189,7 @@ class Daemon:
                 state="queued",
                 done=0,
                 total=sub.plan.total_points,
+                may_end_early=campaign.acquisition.until == "decided",
             )
             self._runs[rec.id] = rec
             active = self._activate(rec, loaded, resume=False, ignored_bench=sub.ignored_bench)
@@ -329,7 +330,13 @@ class Daemon:
                 rec.done, rec.total = p.done, p.total
             feed.publish(
                 "progress",
-                {"done": p.done, "total": p.total, "trajectory": p.trajectory, "eta_s": p.eta_s},
+                {
+                    "done": p.done,
+                    "total": p.total,
+                    "trajectory": p.trajectory,
+                    "eta_s": p.eta_s,
+                    "may_end_early": rec.may_end_early,
+                },
             )
 
         with self._lock:

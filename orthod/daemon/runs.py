@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import yaml
 
@@ -37,13 +37,22 @@ class RunRecord:
     done: int
     total: int
     reason: str = ""
+    #: until: decided — ``total`` is the planned maximum; the run may end before it
+    may_end_early: bool = False
+
+    def progress(self) -> dict[str, Any]:
+        """``{"done", "total"}``, and ``may_end_early: true`` for an until: decided run."""
+        out: dict[str, Any] = {"done": self.done, "total": self.total}
+        if self.may_end_early:
+            out["may_end_early"] = True
+        return out
 
     def to_json(self) -> dict:
         """The docs/reference.md §8 run object (plus ``reason`` for failed and aborted runs)."""
         return {
             "id": self.id,
             "state": self.state,
-            "progress": {"done": self.done, "total": self.total},
+            "progress": self.progress(),
             "created": self.created,
             "name": self.name,
             "reason": self.reason,
@@ -124,7 +133,14 @@ def record_from_dir(run_dir: Path) -> RunRecord | None:
         done=count_sample_rows(run_dir / "samples.csv"),
         total=planned_points(data),
         reason=reason,
+        may_end_early=ends_when_decided(data),
     )
+
+
+def ends_when_decided(campaign: dict) -> bool:
+    """Whether a run's campaign.yaml says ``acquisition.until: decided``."""
+    acq = campaign.get("acquisition")
+    return isinstance(acq, dict) and acq.get("until") == "decided"
 
 
 def scan_runs(runs_dir: Path) -> dict[str, RunRecord]:

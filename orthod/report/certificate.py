@@ -17,6 +17,7 @@ import math
 from typing import Any
 
 from orthod.estimate.angles import pair_name
+from orthod.report.decision import decision_html, looks_html
 from orthod.report.markup import e, fmt, table, verdict_cell
 from orthod.report.run import RunData, plane_axis, trajectory_groups
 from orthod.report.traceability_section import run_meta, traceability_html
@@ -296,6 +297,13 @@ def certificate_html(run: RunData, partial: list[str] | None) -> str:
         )
     if results is not None and results.get("angles"):
         parts.append("<h2>Squareness</h2>" + squareness_html(results, run.names))
+        if partial is None:
+            meta_bench = (results.get("meta") or {}).get("bench") or {}
+            parts.append(
+                decision_html(results, run_dir=str(run.run_dir), bench_file=meta_bench.get("file"))
+            )
+        if results.get("decision") is not None:
+            parts.append("<h2>Looks</h2>" + looks_html(results, run.events))
         parts.append("<h2>Straightness</h2>" + straightness_html(results))
     parts.append("<h2>Traceability</h2>" + traceability_html(run))
     parts.append(

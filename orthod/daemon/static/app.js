@@ -403,7 +403,11 @@ function showCheck(r) {
     for (const t of d.trajectories) {
       el("li", {}, `${t.name}: ${t.points} points from (${t.first_mm.map((v) => v.toFixed(3)).join(", ")}) to (${t.last_mm.map((v) => v.toFixed(3)).join(", ")}) mm`, ul);
     }
-    el("p", {}, `${d.total_points} points, about ${hms(d.duration_s)}`, box);
+    if (d.until === "decided") {
+      el("p", {}, `${d.total_points} points at most, about ${hms(d.duration_s)} at most: until decided in ${d.looks} looks, the run may end early, once every pair is decided`, box);
+    } else {
+      el("p", {}, `${d.total_points} points, about ${hms(d.duration_s)}`, box);
+    }
     for (const n of d.notes) el("p", { class: "hint" }, "note: " + n, box);
     for (const w of d.warnings) el("p", { class: "warn" }, "warning: " + w, box);
     if (d.problems.length) {
@@ -467,20 +471,25 @@ async function control(action) {
 function setRun(rec) {
   if (!state.run || rec.id !== state.run.id) return;
   state.run.state = rec.state;
-  if (rec.progress) setProgress(rec.progress.done, rec.progress.total);
+  if (rec.progress) setProgress(rec.progress.done, rec.progress.total, rec.progress.may_end_early);
   $("run-state").textContent = rec.state + (rec.reason ? " (" + rec.reason + ")" : "");
   updateControls();
 }
 
-function setProgress(done, total) {
+// until: decided — total is the planned maximum: the run stops once every pair is decided
+const MAY_END_EARLY = " at most; the run may end early, once every pair is decided";
+
+function setProgress(done, total, mayEndEarly) {
   const bar = $("progress");
   state.run.done = done;
   state.run.total = total;
+  if (mayEndEarly !== undefined) state.run.mayEndEarly = Boolean(mayEndEarly);
+  const of = `${done} of ${total} points` + (state.run.mayEndEarly ? MAY_END_EARLY : "");
   bar.setAttribute("aria-valuemax", String(total));
   bar.setAttribute("aria-valuenow", String(done));
-  bar.setAttribute("aria-valuetext", `${done} of ${total} points`);
+  bar.setAttribute("aria-valuetext", of);
   bar.querySelector(".progress-fill").style.width = total ? (100 * done / total).toFixed(1) + "%" : "0";
-  $("progress-text").textContent = `${done} of ${total} points` + (state.run.eta ? `, about ${hms(state.run.eta)} left` : "");
+  $("progress-text").textContent = of + (state.run.eta ? `, about ${hms(state.run.eta)} left` + (state.run.mayEndEarly ? " at most" : "") : "");
 }
 
 function attach(runId, rec) {
@@ -493,7 +502,7 @@ function attach(runId, rec) {
   $("run-id").textContent = runId;
   $("run-state").textContent = state.run.state;
   $("run-trajectory").textContent = "—";
-  if (rec && rec.progress) setProgress(rec.progress.done, rec.progress.total);
+  if (rec && rec.progress) setProgress(rec.progress.done, rec.progress.total, rec.progress.may_end_early);
   drawPoints();
   drawEstimate();
   const ctl = new AbortController();
@@ -542,7 +551,7 @@ async function followRun(runId, signal) {
       if (type === "state") setRun(d);
       else if (type === "progress") {
         state.run.eta = d.eta_s;
-        setProgress(d.done, d.total);
+        setProgress(d.done, d.total, d.may_end_early);
         if (d.trajectory) $("run-trajectory").textContent = d.trajectory;
       } else if (type === "trajectory_start") {
         $("run-trajectory").textContent = d.trajectory;
@@ -694,7 +703,7 @@ async function refreshStatus() {
     await loadHistory();
   }
   if (d.run && state.run && state.run.id === d.run && !state.run.over) {
-    setProgress(d.progress.done, d.progress.total);
+    setProgress(d.progress.done, d.progress.total, d.progress.may_end_early);
   }
   updateControls();
 }

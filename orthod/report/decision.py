@@ -1,0 +1,147 @@
+"""Time to a decision, as the report and ``orthod run`` state it (SPEC §11).
+
+Each pair's test uncertainty ratio TUR = T/U (decision-rule practice,
+ILAC-G8 and ANSI/NCSL Z540.3, asks for ≥ 4); for each pair undecided
+because its U straddles the threshold, the U that would decide it and the
+campaign that reaches it (the planner, from this run's own noise, drift and
+time per point); and for a run with ``until: decided``, its looks.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from orthod.report.markup import e, fmt, table, verdict_cell
+
+#: the TUR decision-rule practice asks for, and the planner's default
+TUR_GOAL = 4.0
+
+
+def tur(a: dict[str, Any], threshold_deg: float) -> float | None:
+    """T/U of one pair (U at the analysis' k); None without a finite, positive U."""
+    big_u = a.get("U_deg")
+    if not isinstance(big_u, int | float) or not math.isfinite(big_u) or big_u <= 0:
+        return None
+    return threshold_deg / float(big_u)
+
+
+def _verdict_u(a: dict[str, Any]) -> float:
+    """The U the pair's verdict used: the look's k·u in a sequential run, else U."""
+    dec = a.get("decision")
+    if isinstance(dec, dict) and isinstance(dec.get("k_look"), int | float):
+        return float(dec["k_look"]) * float(a["u_deg"])
+    return float(a["U_deg"])
+
+
+def plan_command(bench_file: str | None, run_dir: str, tur_needed: float) -> str:
+    """The planner's command line that designs, from this run, the campaign that decides."""
+    bench = bench_file or "BENCH.yaml"
+    extra = f" --tur {tur_needed:.1f}" if tur_needed > TUR_GOAL else ""
+    return f"orthod plan {bench} --from {run_dir}{extra}"
+
+
+def undecided_advice(results: dict[str, Any], *, run_dir: str, bench_file: str | None) -> list[str]:
+    """One sentence per pair undecided because its U is too large (none else).
+
+    A pair is undecided when |dev| − U ≤ T < |dev| + U: its U would have to
+    fall below the deviation's distance from the threshold, |T − |dev||, to
+    decide it (if the deviation stays where it is); that U is T/R with
+    R = T/|T − |dev||, the TUR to ask the planner for (at least 4).
+    """
+    thr = float(results["threshold_deg"])
+    out = []
+    for pair, a in (results.get("angles") or {}).items():
+        if a.get("verdict") != "undecided":
+            continue
+        dev = abs(float(a["deviation_deg"]))
+        big_u = _verdict_u(a)
+        if dev + big_u <= thr or dev - big_u > thr:
+            continue  # undecided for another reason (a line too short to trust)
+        gap = abs(thr - dev)
+        ratio = tur(a, thr)
+        now = f"TUR {ratio:.1f}" if ratio is not None else "no TUR"
+        if gap < 1e-3 * thr:
+            out.append(
+                f"{pair}: undecided: its deviation {dev:.4f}° is at the threshold T = {thr:g}°; "
+                "no campaign can decide it (a smaller T, or compensate the stage)"
+            )
+            continue
+        needed = max(TUR_GOAL, thr / gap)
+        why = "U ≥ T: it can never be orthogonal; " if big_u >= thr else ""
+        out.append(
+            f"{pair}: undecided: U = {big_u:.4f}° ({now}) straddles T = {thr:g}° ({why}its "
+            f"deviation is {gap:.4f}° from T); a campaign reaching U < {gap:.4f}° "
+            f"(TUR ≥ {needed:.1f}) would decide it: " + plan_command(bench_file, run_dir, needed)
+        )
+    return out
+
+
+def tur_line(results: dict[str, Any]) -> str:
+    """ "TUR (T/U): xy 4.3, xz 3.9, yz 4.1 (≥ 4 asked)"."""
+    thr = float(results["threshold_deg"])
+    parts = []
+    for pair, a in (results.get("angles") or {}).items():
+        r = tur(a, thr)
+        parts.append(f"{pair} {r:.1f}" if r is not None else f"{pair} —")
+    return f"TUR = T/U: {', '.join(parts)} (decision rules ask for ≥ {TUR_GOAL:g})"
+
+
+def decision_line(results: dict[str, Any]) -> str | None:
+    """How a run with until: decided stopped, in one sentence; None for other runs."""
+    dec = results.get("decision")
+    if not isinstance(dec, dict):
+        return None
+    used, planned = dec.get("looks_used"), dec.get("looks_planned")
+    if dec.get("stopped") == "decided":
+        how = f"stopped after look {used} of {planned}: every pair decided"
+    else:
+        how = f"all {planned} looks taken (the whole plan)"
+    at = ", ".join(
+        f"{pair} at look {a['decision']['look']}"
+        for pair, a in results["angles"].items()
+        if isinstance(a.get("decision"), dict) and a["decision"].get("final")
+    )
+    return f"until decided: {how}" + (f"; decided: {at}" if at else "")
+
+
+def looks_html(results: dict[str, Any], events: list[dict[str, Any]]) -> str:
+    """The looks of a sequential run: each look's points, boundary and pair verdicts."""
+    dec = results.get("decision")
+    if not isinstance(dec, dict):
+        return ""
+    looks = [ev for ev in events if ev.get("event") == "look"]
+    pairs = list(results.get("angles") or {})
+    head = ["look", "points", "k", *[f"{e(p)}: dev ± k·u / °, verdict" for p in pairs]]
+    rows = []
+    for ev in looks:
+        cells = [e(ev.get("look")), e(ev.get("points")), fmt(ev.get("k_look"), ".3f")]
+        for p in pairs:
+            rec = (ev.get("pairs") or {}).get(p)
+            if not isinstance(rec, dict):
+                cells.append(e(ev.get("error", "—")))
+                continue
+            mark = " (final)" if rec.get("final") else ""
+            cells.append(
+                f"{fmt(rec.get('deviation_deg'), '+.4f')} ± {fmt(rec.get('U_look_deg'), '.4f')} "
+                f"{verdict_cell(rec.get('verdict'))}{e(mark)}"
+            )
+        rows.append(cells)
+    line = decision_line(results) or ""
+    return (
+        table(head, rows, "looks")
+        + f'<p class="small">{e(line)}. Each look analyses every point acquired so far; '
+        "a pair's verdict uses that look's k (wider at the early looks, so that looking "
+        "several times gives no more wrong verdicts than one look at the end with k = 2); a "
+        "pair decided at a look is final; the angles above are from all the points. "
+        f"Rule: {e(dec.get('rule', ''))}</p>"
+    )
+
+
+def decision_html(results: dict[str, Any], *, run_dir: str, bench_file: str | None) -> str:
+    """The TUR line and the advice for pairs U leaves undecided."""
+    advice = undecided_advice(results, run_dir=run_dir, bench_file=bench_file)
+    items = "".join(f"<li>{e(a)}</li>" for a in advice)
+    return f'<p id="tur">{e(tur_line(results))}</p>' + (
+        f'<ul id="undecided-advice">{items}</ul>' if items else ""
+    )
