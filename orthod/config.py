@@ -267,22 +267,35 @@ class AcquisitionConfig(_Strict):
         description="2: after each trajectory's last point, go back over its points in "
         "reverse order (ISO 230-2 bidirectional); those rows carry pass 1",
     )
-    until: Literal["complete", "decided"] = Field(
-        "complete",
-        description="decided: acquire in `looks` rounds, each over the whole of every "
-        "trajectory, analyse after each and stop once every pair's verdict is final "
-        "(a group-sequential rule, docs/estimator.md)",
+    # None (not "complete"/4) as the defaults, so that a campaign that does not use them
+    # writes neither into its run's campaign.yaml: runs made before they existed resume
+    until: Literal["complete", "decided"] | None = Field(
+        None,
+        description="complete (default): every planned point; decided: acquire in `looks` "
+        "rounds, each over the whole of every trajectory, analyse after each and stop once "
+        "every pair's verdict is final (a group-sequential rule, docs/estimator.md)",
     )
-    looks: int = Field(
-        DEFAULT_LOOKS,
+    looks: int | None = Field(
+        None,
         ge=2,
         le=MAX_LOOKS,
-        description="until: decided — the number of rounds (analyses) the plan is split into",
+        description=f"until: decided — the number of rounds (analyses) the plan is split "
+        f"into (default {DEFAULT_LOOKS})",
     )
+
+    @property
+    def decided(self) -> bool:
+        """Whether the campaign stops when decided (``until: decided``)."""
+        return self.until == "decided"
+
+    @property
+    def looks_planned(self) -> int:
+        """K: the rounds of an until: decided campaign (``looks``, default 4)."""
+        return self.looks if self.looks is not None else DEFAULT_LOOKS
 
     @model_validator(mode="after")
     def _looks_need_decided(self) -> AcquisitionConfig:
-        if "looks" in self.model_fields_set and self.until != "decided":
+        if self.looks is not None and self.until != "decided":
             raise ValueError(
                 "looks: only with until: decided (the rounds a campaign that stops when "
                 "decided is split into); add until: decided or remove looks"
@@ -329,8 +342,8 @@ class CampaignConfig(_Strict):
             raise ValueError(
                 f"{total} points in all: more than the limit of {MAX_TOTAL_POINTS} per campaign"
             )
-        if self.acquisition.until == "decided":
-            k = self.acquisition.looks
+        if self.acquisition.decided:
+            k = self.acquisition.looks_planned
             for i, t in enumerate(self.trajectories):
                 if t.points // k < MIN_POINTS_PER_ROUND:
                     raise ValueError(

@@ -51,7 +51,7 @@ class SequentialLooks:
     ) -> None:
         self.campaign = campaign
         self.store = store
-        self.looks = campaign.acquisition.looks
+        self.looks = campaign.acquisition.looks_planned
         self.resolution_mm = resolution_mm
         self.fractions = information_fractions(points_per_round(rounds))
         self.k = float(campaign.analysis.uncertainty.k)

@@ -368,12 +368,12 @@ def check_campaign(
         start = None
         module_period = None
     timed = plan
-    if campaign.acquisition.until == "decided":
+    if campaign.acquisition.decided:
         from orthod.campaign.rounds import in_rounds, round_order
 
         # the planned maximum: every round, with its own traversal and approaches
         acq = campaign.acquisition
-        timed = round_order(in_rounds(plan, acq.looks, acq.approach_mm))
+        timed = round_order(in_rounds(plan, acq.looks_planned, acq.approach_mm))
     plan.duration_s = estimate_duration(
         timed, campaign, bench.feed_mm_min, read_time, start, bench.sample_period_s
     )

@@ -455,8 +455,8 @@ def execute(
         acq = campaign.acquisition
         looks: SequentialLooks | None = None
         rounds = None
-        if acq.until == "decided":
-            rounds = in_rounds(plan, acq.looks, acq.approach_mm)
+        if acq.decided:
+            rounds = in_rounds(plan, acq.looks_planned, acq.approach_mm)
             looks = SequentialLooks(
                 campaign, store, rounds, resolution_mm=bench.sensor_resolution_mm
             )
@@ -482,7 +482,7 @@ def execute(
             rows = read_samples(store.samples_path)
             if looks is not None:
                 # the rounds looked at (a decided run's rows are all of them)
-                rows = [r for r in rows if round_of(r.index, acq.looks) < looks.looks_used]
+                rows = [r for r in rows if round_of(r.index, acq.looks_planned) < looks.looks_used]
             try:
                 results = analyze(
                     to_trajectories(rows),

@@ -189,7 +189,7 @@ class Daemon:
                 state="queued",
                 done=0,
                 total=sub.plan.total_points,
-                may_end_early=campaign.acquisition.until == "decided",
+                may_end_early=campaign.acquisition.decided,
             )
             self._runs[rec.id] = rec
             active = self._activate(rec, loaded, resume=False, ignored_bench=sub.ignored_bench)

@@ -202,7 +202,7 @@ def check_document(daemon: Daemon, data: Any) -> dict[str, Any]:
         "total_points": plan.total_points,
         "duration_s": plan.duration_s,
         "until": campaign.acquisition.until,
-        "looks": campaign.acquisition.looks if campaign.acquisition.until == "decided" else None,
+        "looks": campaign.acquisition.looks_planned if campaign.acquisition.decided else None,
         "notes": list(plan.notes),
         "warnings": warnings,
         "problems": [
