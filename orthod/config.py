@@ -407,10 +407,10 @@ class CampaignConfig(_Strict):
         if self.acquisition.decided:
             k = self.acquisition.looks_planned
             for i, t in enumerate(self.trajectories):
-                if t.points // k < MIN_POINTS_PER_ROUND:
+                if t.n_points // k < MIN_POINTS_PER_ROUND:
                     raise ValueError(
-                        f"trajectories[{i}] ({t.name!r}) has {t.points} points: in "
-                        f"acquisition.looks: {k} rounds that leaves {t.points // k} in a "
+                        f"trajectories[{i}] ({t.name!r}) has {t.n_points} points: in "
+                        f"acquisition.looks: {k} rounds that leaves {t.n_points // k} in a "
                         f"round, fewer than {MIN_POINTS_PER_ROUND} (the first look must fit "
                         f"its line); use at least {MIN_POINTS_PER_ROUND * k} points or fewer looks"
                     )
