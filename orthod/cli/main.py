@@ -317,7 +317,7 @@ def analyze(
             typer.echo(dumps_json(results))
         else:
             typer.echo(f"== {path}")
-            typer.echo(format_summary(results))
+            typer.echo(format_summary(results, run_dir=path if path.is_dir() else None))
 
 
 @app.command()
