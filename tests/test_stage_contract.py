@@ -346,3 +346,47 @@ def test_a_misregistered_driver_is_named(monkeypatch) -> None:
 
 def _not_a_stage(cfg: object, bus: object) -> dict[str, str]:
     return {}
+
+
+def test_a_device_on_its_own_transport_is_locked_by_its_endpoint() -> None:
+    from types import SimpleNamespace
+
+    from orthod.locks import bench_keys
+
+    stage = UrlStageConfig.model_validate(
+        {"driver": "url-stage", "url": "HTTP://127.0.0.1:7125", "travel_mm": TRAVEL}
+    )
+    cfg = SimpleNamespace(
+        sim=None,
+        buses={"rs485": BusConfig(port="socket://127.0.0.1:5020")},
+        sensors=None,
+        encoders=None,
+        stage=stage,
+    )
+    assert bench_keys(cfg, None, None) == [  # type: ignore[arg-type]
+        "socket://127.0.0.1:5020",
+        "http://127.0.0.1:7125",
+    ]
+
+
+def test_grbl_declares_what_it_has() -> None:
+    from drivers.grbl.stage import GrblStage
+
+    assert (GrblStage.controller_name, GrblStage.position_name) == ("GRBL", "GRBL MPos")
+    assert GrblStage.can_home is True
+
+
+def test_simbench_refuses_a_controller_without_a_wire_simulator(
+    tmp_path, capsys, monkeypatch
+) -> None:
+    from orthod.cli.main import main
+    from sim_backends.wire import bench as wire_bench
+
+    monkeypatch.delitem(wire_bench.WIRE_CONTROLLERS, "grbl")
+    bench = tmp_path / "sim.yaml"
+    bench.write_text("name: s\nsim: {stage: {controller: grbl}}\n")
+    code = main(["simbench", str(bench), "--write-bench", str(tmp_path / "w.yaml")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "sim.stage.controller 'grbl' has no wire simulator yet" in err
+    assert not (tmp_path / "w.yaml").exists()
