@@ -56,10 +56,22 @@ def _setup(looks: int) -> tuple[SimConfig, CampaignConfig]:
     return loaded.bench.sim, campaign
 
 
-def _with(sim: SimConfig, noise_sd_mm: float, angles: tuple[float, float, float]) -> SimConfig:
+#: the estimator's own conditions: no axis straightness and a 0.01 µm step grid, so that
+#: the true angle is the angle of the lines the points lie on (with the shipped bench's
+#: 0.5 µm straightness and 1 µm steps a round's subset of points, or the whole set, sees
+#: its own few-tenths-of-u tilt that no U covers; ``--bench shipped`` keeps them)
+IDEAL = {"stage": {"straightness_um": 0.0, "steps_per_mm": 100_000}}
+
+
+def _with(
+    sim: SimConfig, noise_sd_mm: float, angles: tuple[float, float, float], ideal: bool = True
+) -> SimConfig:
     data = sim.model_dump(mode="json")
     data["sensors"]["noise_sd_mm"] = noise_sd_mm
     data["stage"]["angles_deg"] = dict(zip(("xy", "xz", "yz"), angles, strict=True))
+    if ideal:
+        for section, values in IDEAL.items():
+            data[section].update(values)
     return SimConfig.model_validate(data)
 
 
@@ -171,7 +183,14 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=4000)
     ap.add_argument("--looks", type=int, default=4)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument(
+        "--bench",
+        choices=("ideal", "shipped"),
+        default="ideal",
+        help="ideal: the shipped bench without straightness, on a 0.01 µm step grid",
+    )
     args = ap.parse_args()
+    ideal = args.bench == "ideal"
     t0 = time.perf_counter()
     base, campaign = _setup(args.looks)
     rng = np.random.default_rng(args.seed)
@@ -179,10 +198,13 @@ def main() -> None:
     # the noise that gives U ≈ U_target at the end of the plan (U ∝ noise)
     noise = 0.01
     for _ in range(3):  # U is not quite ∝ noise: the axes' straightness adds to the residuals
-        _, _, _, big_u, _ = simulate(_with(base, noise, (90,) * 3), campaign, args.looks, 300, rng)
+        _, _, _, big_u, _ = simulate(
+            _with(base, noise, (90,) * 3, ideal), campaign, args.looks, 300, rng
+        )
         noise *= target_u / float(np.median(big_u))
     print(
-        f"bench: configs/bench-sim.yaml, demo campaign (3 × 25 points), K = {args.looks} looks; "
+        f"bench: configs/bench-sim.yaml{' (no straightness, 0.01 µm steps)' if ideal else ''}, "
+        f"demo campaign (3 × 25 points), K = {args.looks} looks; "
         f"noise {noise * 1e3:.2f} µm so that U_end ≈ T/{TUR:g} = {target_u:.4f}°"
     )
     print(
@@ -196,7 +218,7 @@ def main() -> None:
     ):
         angles = (90 - d, 90 + d, 90 - d)
         fixed, seq, _, big_u, ks = simulate(
-            _with(base, noise, angles), campaign, args.looks, args.runs, rng
+            _with(base, noise, angles, ideal), campaign, args.looks, args.runs, rng
         )
         n = fixed.size
         for name, v in (("fixed", fixed), ("sequential", seq)):
@@ -222,7 +244,7 @@ def main() -> None:
         ("0.1° out", (89.9, 90.1, 89.9)),
     ):
         _, seq, share, _, _ = simulate(
-            _with(base, noise, angles), campaign, args.looks, args.runs, rng
+            _with(base, noise, angles, ideal), campaign, args.looks, args.runs, rng
         )
         right = -1 if angles[0] == 90.0 else 1
         wrong = int(np.sum(seq == -right))
