@@ -43,7 +43,7 @@ import numpy as np
 
 from drivers.base import AXES, StageLimits, Vec3, vec3
 from orthod.campaign.plan import build_plan, check_travel
-from orthod.campaign.timing import Timing, campaign_time, timing_of_bench
+from orthod.campaign.timing import UNBOUNDED, Timing, campaign_time, timing_of_bench
 from orthod.config import AXIS_DIRECTIONS, BenchConfig, CampaignConfig
 from orthod.errors import UserInputError
 from orthod.estimate import uncertainty as unc
@@ -94,6 +94,7 @@ class PlanInputs:
 
     bench: BenchConfig
     bench_ref: str | BenchConfig  # what the campaign's ``bench`` key says
+    travel: dict[str, tuple[float, float]]  # the stage's, mm (bench file or controller)
     noise_sd_mm: float  # one read of the noisiest sensor
     half_range_mm: float
     face_mm: float
@@ -199,6 +200,7 @@ def inputs_of_bench(
         face = float(min(sim.gauge_block.size_mm))
         src["face_mm"] = Sourced(face, "bench sim.gauge_block.size_mm")
         travel = bench.travel_mm
+        assert travel is not None  # a simulated stage always states its travel
         if sim.gauge_block.zero_at_mm is not None:
             zero = vec3(sim.gauge_block.zero_at_mm)
             src["zero_mm"] = Sourced(list(zero), "bench sim.gauge_block.zero_at_mm")
@@ -247,7 +249,16 @@ def inputs_of_bench(
         src["half_range_mm"] = Sourced(half, "sensors.channels (their models' or mm_per_volt)")
         face = DEFAULT_FACE_MM
         src["face_mm"] = Sourced(face, "not in the bench file: a 30 mm block assumed")
-        travel = bench.travel_mm
+        travel = bench.travel_mm or (limits.box_mm if limits is not None else None)
+        if travel is None or set(travel) != set(AXES):
+            raise UserInputError(
+                f"bench {bench.name!r}: stage.travel_mm is not given and the controller "
+                "stated no box for every axis: the planner needs the travel"
+            )
+        src["travel_mm"] = Sourced(
+            {k: list(v) for k, v in travel.items()},
+            "bench stage.travel_mm" if bench.travel_mm else "the controller's box",
+        )
         zero = vec3(0.5 * (lo + hi) for lo, hi in (travel[a] for a in AXES))
         src["zero_mm"] = Sourced(list(zero), "the centre of travel (centre the sensors there)")
         drift = (0.0, 0.0, 0.0)
@@ -267,6 +278,7 @@ def inputs_of_bench(
     return PlanInputs(
         bench=bench,
         bench_ref=bench_ref,
+        travel=dict(travel),
         noise_sd_mm=noise,
         half_range_mm=half,
         face_mm=face,
@@ -329,7 +341,7 @@ def inputs_from_run(inputs: PlanInputs, run_dir: Path) -> PlanInputs:
     from orthod.campaign.timing import start_of
 
     predicted = campaign_time(
-        plan, pilot, pilot_timing, pilot_bench.travel_mm, start_of(pilot_bench)
+        plan, pilot, pilot_timing, pilot_bench.travel_mm or UNBOUNDED, start_of(pilot_bench)
     )
     times = sorted(r.time_s for r in rows)
     measured = times[-1]
@@ -372,7 +384,7 @@ def max_length_mm(inputs: PlanInputs, directions: dict[str, Vec3]) -> tuple[floa
         for i, axis in enumerate(AXES):
             if abs(d[i]) < 1e-12:
                 continue
-            lo, hi = inputs.bench.travel_mm[axis]
+            lo, hi = inputs.travel[axis]
             z = inputs.zero_mm[i]
             room_t = min(room_t, (min(z - lo, hi - z) - a) / abs(d[i]))
         limits[f"trajectory {name}'s travel about the sensors' zero"] = 2 * room_t
@@ -464,7 +476,7 @@ def evaluate(
     if campaign is None:
         return None
     plan = build_plan(campaign)
-    b = campaign_time(plan, campaign, inputs.timing, inputs.bench.travel_mm, _start(inputs))
+    b = campaign_time(plan, campaign, inputs.timing, inputs.travel, _start(inputs))
     var = point_var(inputs, design.reads, typical_move_mm(design))
     sigma = np.eye(3) * var
     dirs = np.array([plan.trajectories[j].direction for j in range(len(names))])
@@ -849,7 +861,7 @@ def summary(result: PlanResult) -> dict[str, Any]:
 def check_planned(result: PlanResult) -> list[str]:
     """The planned campaign's travel problems (none expected: a planner bug otherwise)."""
     plan = build_plan(result.best.campaign)
-    return check_travel(plan, result.inputs.bench.travel_mm)
+    return check_travel(plan, result.inputs.travel)
 
 
 __all__ = [

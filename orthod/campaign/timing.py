@@ -42,6 +42,10 @@ MODBUS_TURNAROUND_S = 0.003
 GRBL_EXCHANGE_S = 0.004
 
 
+#: no travel limits (a bench that leaves them to the controller): nothing to clamp to
+UNBOUNDED: dict[str, tuple[float, float]] = dict.fromkeys(AXES, (-math.inf, math.inf))
+
+
 @dataclass(frozen=True)
 class Motion:
     """How the controller moves the stage: feed (mm/min), per-axis max rates
@@ -434,8 +438,17 @@ def start_of(bench: BenchConfig) -> Vec3 | None:
 
 
 def set_duration(plan: Plan, campaign: CampaignConfig, bench: BenchConfig, timing: Timing) -> None:
-    """Put the campaign's predicted bench time into ``plan`` (duration_s, breakdown_s)."""
-    b = campaign_time(plan, campaign, timing, bench.travel_mm, start_of(bench))
+    """Put the campaign's predicted bench time into ``plan`` (duration_s, breakdown_s).
+
+    With ``acquisition.until: decided`` it is the planned maximum: every round, each
+    with its own traversal and approaches (:mod:`orthod.campaign.rounds`)."""
+    timed = plan
+    acq = campaign.acquisition
+    if acq.decided:
+        from orthod.campaign.rounds import in_rounds, round_order
+
+        timed = round_order(in_rounds(plan, acq.looks_planned, acq.approach_mm))
+    b = campaign_time(timed, campaign, timing, bench.travel_mm or UNBOUNDED, start_of(bench))
     plan.duration_s = b.total_s
     plan.breakdown_s = b.as_dict()
 

@@ -109,7 +109,7 @@ class Daemon:
                 return {
                     "state": "paused" if paused else "running",
                     "run": rec.id,
-                    "progress": {"done": rec.done, "total": rec.total},
+                    "progress": rec.progress(),
                 }
             doc: dict[str, Any] = {
                 "state": "error" if self._error else "idle",
@@ -189,6 +189,7 @@ class Daemon:
                 state="queued",
                 done=0,
                 total=sub.plan.total_points,
+                may_end_early=campaign.acquisition.decided,
             )
             self._runs[rec.id] = rec
             active = self._activate(rec, loaded, resume=False, ignored_bench=sub.ignored_bench)
@@ -329,7 +330,13 @@ class Daemon:
                 rec.done, rec.total = p.done, p.total
             feed.publish(
                 "progress",
-                {"done": p.done, "total": p.total, "trajectory": p.trajectory, "eta_s": p.eta_s},
+                {
+                    "done": p.done,
+                    "total": p.total,
+                    "trajectory": p.trajectory,
+                    "eta_s": p.eta_s,
+                    "may_end_early": rec.may_end_early,
+                },
             )
 
         with self._lock:
@@ -412,7 +419,19 @@ class Daemon:
         command_for = None
         if frame == "orthogonal" and compensation:
             command_for = self.compensation(compensation).command_for
-        return plan_move(to_mm, frame, command_for, compensation, self.bench_cfg.travel_mm)
+        return plan_move(to_mm, frame, command_for, compensation, self.travel_mm())
+
+    def travel_mm(self) -> dict[str, tuple[float, float]]:
+        """The stage's travel, mm per axis: the bench file's, or (left to the
+        controller) the stage's own box (``Stage.travel_mm``, read from it)."""
+        travel = self.bench_cfg.travel_mm
+        if travel is None and self.bench.stage is not None:
+            travel = {
+                a: (float(lo), float(hi)) for a, (lo, hi) in self.bench.stage.travel_mm.items()
+            }
+        if travel is None:
+            raise ValueError(f"bench {self.bench_cfg.name!r} has no stage")
+        return travel
 
     def split_compensation(self, data: Any) -> tuple[Any, RunCompensation | None]:
         """A submission's campaign, and the run compensation its ``compensation`` key
