@@ -194,8 +194,9 @@ def test_booting_board_is_waited_for_not_reset() -> None:
 
 
 def test_no_answer_at_all_fails_naming_the_port() -> None:
-    stage, fake, _ = stage_with([(b"?", b""), (b"\x18", b"")], boot_wait_s=0.3)
-    with pytest.raises(DeviceTimeout, match=r"no banner after the soft reset"):
+    # the reset is sent once more when no banner comes (GRBL may have discarded it)
+    stage, fake, _ = stage_with([(b"?", b""), (b"\x18", b""), (b"\x18", b"")], boot_wait_s=0.3)
+    with pytest.raises(DeviceTimeout, match=r"no banner after the soft reset, sent twice"):
         stage.position()
     fake.assert_done()
 
@@ -332,25 +333,45 @@ def test_target_outside_the_soft_limit_box_sends_nothing() -> None:
 
 def test_move_timeout_follows_the_clamped_rate_and_acceleration() -> None:
     # F600 clamped to $110=300: 6 mm at 5 mm/s with 100 mm/s² = 1.25 s → ×1.5 + 5 = 6.875 s
-    polls = [(b"?", status("Run", 1, 0, 0))] * 75
-    stage, _fake, clock = connected(
+    stage, fake, clock = connected(
         [
             (b"?", status("Idle", 0, 0, 0)),
             (b"G53 G1 X6.0000 Y0.0000 Z0.0000 F600\n", b"ok\r\n"),
-            *polls,
+            # (every '?' until then answered Run, below)
+            # the failed wait ends with the stop procedure: never left moving
+            (b"!", b""),
+            (b"?", status("Hold:0", 1.1, 0, 0)),
+            (b"\x18", BANNER),
         ],
         settings=(b"$$\n", dollars(rate=300)),
     )
-    with pytest.raises(DeviceTimeout, match=r"within 6\.9 s"):
+    write = fake.write
+
+    def board(data: bytes) -> int:
+        if data == b"?" and fake.steps and fake.steps[0][0] == b"!":
+            fake.push(status("Run", 1, 0, 0))  # still running
+            return 1
+        return write(data)
+
+    fake.write = board  # type: ignore[method-assign]
+    with pytest.raises(DeviceTimeout, match=r"within 6\.9 s.*the stage was stopped"):
         stage.move_to((6.0, 0.0, 0.0))
-    assert 6.875 <= clock.t <= 7.3
+    fake.assert_done()
+    assert 6.875 <= clock.t <= 7.5
+    assert stage.events[-1]["event"] == "stage_stopped" and stage.events[-1]["held"] is True
 
 
 def test_no_ok_within_bus_timeout() -> None:
     stage, fake, _ = connected(
-        [(b"?", status("Idle", 0, 0, 0)), (b"G53 G1 X1.0000 Y0.0000 Z0.0000 F600\n", b"")]
+        [
+            (b"?", status("Idle", 0, 0, 0)),
+            (b"G53 G1 X1.0000 Y0.0000 Z0.0000 F600\n", b""),
+            (b"!", b""),
+            (b"?", status("Hold:0", 0.2, 0, 0)),
+            (b"\x18", BANNER),
+        ]
     )
-    with pytest.raises(DeviceTimeout, match=r"no 'ok' within 1 s"):
+    with pytest.raises(DeviceTimeout, match=r"no 'ok' within 1 s.*the stage was stopped"):
         stage.move_to((1.0, 0.0, 0.0))
     fake.assert_done()
 

@@ -326,6 +326,7 @@ def test_hard_limit_alarm_mid_move_is_silent_until_reset_then_pn() -> None:
         assert model.commanded[0] == pytest.approx(10.0, abs=0.001)  # stopped halfway
         c.send(b"\x18")
         assert c.lines_until(BANNER) == ["", BANNER]
+        assert c.line() == "[MSG:Check Limits]"  # CHECK_LIMITS_AT_INIT: a switch pressed
         assert c.line() == "[MSG:'$H'|'$X' to unlock]"
         assert "|Pn:X" in c.status()  # the switch is still pressed
         c.close()

@@ -29,6 +29,7 @@ from drivers.grbl.protocol import (
     JOG_CANCEL,
     MOVING_STATES,
     POSITION_LOST_ALARMS,
+    RESET_WINDOW_ALARMS,
     SOFT_RESET,
     STATUS_QUERY,
     GrblLine,
@@ -38,7 +39,7 @@ from drivers.grbl.protocol import (
 )
 from drivers.grbl.session import BANNER_BRIEF_S, BOOT_WAIT_S, EventHook, GrblSession
 from drivers.grbl.settings import MPOS_ROUNDING_MM, GrblSettings, move_timeout_s
-from drivers.grbl.stage import GrblStage
+from drivers.grbl.stage import GrblStage, SoftLimitTargetError
 
 __all__ = [
     "ALARM_CODES",
@@ -53,6 +54,7 @@ __all__ = [
     "MOVING_STATES",
     "MPOS_ROUNDING_MM",
     "POSITION_LOST_ALARMS",
+    "RESET_WINDOW_ALARMS",
     "SOFT_RESET",
     "STATUS_QUERY",
     "EventHook",
@@ -61,6 +63,7 @@ __all__ = [
     "GrblSettings",
     "GrblStage",
     "GrblStatus",
+    "SoftLimitTargetError",
     "classify_line",
     "move_timeout_s",
     "parse_status",

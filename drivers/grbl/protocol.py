@@ -29,6 +29,9 @@ BANNER_PREFIX = "Grbl "
 
 #: alarms after which GRBL answers nothing but a soft reset (docs/reference.md §5)
 CRITICAL_ALARMS = frozenset({1, 2, 3, 10})
+#: alarms GRBL reports with a 500 ms delay, then "[MSG:Reset to continue]", and
+#: only then listens for a reset (report.c report_alarm_message; protocol.c)
+RESET_WINDOW_ALARMS = frozenset({1, 2})
 #: alarms after which GRBL says the position is not guaranteed (re-home)
 POSITION_LOST_ALARMS = frozenset({1, 3, 6, 7, 8, 9, 10})
 #: states in which the board is moving for someone: never reset it

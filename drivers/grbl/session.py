@@ -17,6 +17,16 @@ firmware behaves"):
   GRBL answers no ``?``, so nothing here asks one then. An ``ok`` arriving
   after a reset, before its banner, is the late answer to the line that
   caused the alarm, not to anything sent later.
+- The soft reset after a hard or soft limit (``ALARM:1``/``ALARM:2``): GRBL
+  1.1's report.c waits 500 ms after the alarm line (``report_alarm_message``'s
+  ``delay_ms(500)``), says ``[MSG:Reset to continue]``, and protocol.c then
+  clears any reset already received. So the reset waits for that message
+  (at most :data:`RESET_MSG_WAIT_S`, and never less than
+  :data:`ALARM_REPORT_DELAY_S` after the alarm); its banner is confirmed,
+  and a reset that brings none is sent once more (:meth:`GrblSession._soft_reset`).
+- Overrides and pins: the ``Ov:`` field (feed, rapid, spindle %) and ``Pn:``
+  (limit switches X, Y, Z and other inputs) of the status reports are kept
+  as they pass (:attr:`GrblSession.feed_override`, :meth:`GrblSession.limit_pins`).
 
 ``on_event`` (a callable taking one dict with an ``event`` key) is told of
 what a run's events should say: recoveries, lost positions, stops.
@@ -40,6 +50,12 @@ from drivers.grbl.settings import GrblSettings
 BANNER_BRIEF_S = 0.25
 #: how long a board that reset on open (DTR) may take to boot and speak
 BOOT_WAIT_S = 5.0
+#: report.c's delay after an alarm line before GRBL listens for a reset (s)
+ALARM_REPORT_DELAY_S = 0.5
+#: the longest wait for [MSG:Reset to continue] after a critical alarm (s)
+RESET_MSG_WAIT_S = 2.0
+#: limit-switch letters of ``Pn:`` (the others: P probe, D door, H hold, R reset, S start)
+LIMIT_PINS = "XYZ"
 
 EventHook = Callable[[dict[str, Any]], None]
 _Error = TypeVar("_Error", bound=DeviceError)
@@ -85,6 +101,14 @@ class GrblSession:
         self._latched: StageAlarm | None = None
         self._stop = threading.Event()  # a stop was asked: abortable waits give up
         self._banners = 0  # banners seen (each one a reset of the board)
+        # a critical alarm's [MSG:Reset to continue] not seen yet, and when (clock s)
+        # its alarm line came: a reset before the message is discarded by GRBL
+        self._awaiting_reset_msg = False
+        self._critical_at = 0.0
+        #: feed override in force, % (the ``Ov:`` field; 100 until one is seen)
+        self.feed_override = 100
+        #: the lowest feed override seen since the current move began, %
+        self._lowest_override = 100
 
     def _error(self, kind: type[_Error], message: str, *, request: str = "") -> _Error:
         """An error of ``kind`` naming this stage and its bus (and the request, if one)."""
@@ -120,6 +144,9 @@ class GrblSession:
             self._locked = True
             if code in protocol.CRITICAL_ALARMS:
                 self._needs_reset = True
+            if code in protocol.RESET_WINDOW_ALARMS:
+                self._awaiting_reset_msg = True
+                self._critical_at = self.clock.now()
             if code in protocol.POSITION_LOST_ALARMS and not self._position_lost:
                 self._position_lost = True
                 self._event(
@@ -135,17 +162,30 @@ class GrblSession:
             elif text.startswith("[MSG:Reset to continue"):
                 self._needs_reset = self._locked = True
                 self._ready = False
+                self._awaiting_reset_msg = False  # GRBL listens for a reset from now on
         elif line.kind == "banner":
             self._banners += 1
             # A reset happened (ours, or the board's): modes are gone, the
             # serial buffer and planner flushed, a critical alarm cleared.
             self._ready = False
             self._needs_reset = False
+            self._awaiting_reset_msg = False
         elif line.kind == "status":
             self.last_status = parse_status(text)
             if self.last_status.wco is not None:
                 self._wco = self.last_status.wco
+            ov = self.last_status.fields.get("Ov", "").split(",")[0]
+            if ov.isdigit() and int(ov) > 0:
+                self.feed_override = int(ov)
+                self._lowest_override = min(self._lowest_override, int(ov))
         return line
+
+    def limit_pins(self, status: GrblStatus | None = None) -> str:
+        """The limit switches a status report (default: the last) says are pressed: "X", "XZ", …"""
+        status = status or self.last_status
+        if status is None:
+            return ""
+        return "".join(c for c in status.fields.get("Pn", "") if c in LIMIT_PINS)
 
     def _alarm_error(self, during: str, line: GrblLine | None = None) -> StageAlarm:
         line = line or self._alarm
@@ -269,17 +309,45 @@ class GrblSession:
                 self.messages.append("late 'ok' ignored (it answered a line from before a reset)")
         return False
 
-    def _soft_reset(self, why: str) -> None:
-        """0x18, then the banner (which also swallows any late ``ok``)."""
-        self.bus.write(protocol.SOFT_RESET, device=self.name, note=f"soft reset: {why}")
-        self._ready = False
-        if not self._wait_banner(max(1.0, self.bus.timeout_s)):
-            raise self._error(
-                DeviceTimeout,
-                f"no banner after the soft reset ({why})",
-                request="0x18",
+    def _wait_reset_message(self) -> None:
+        """After ALARM:1/2: read lines until ``[MSG:Reset to continue]`` (GRBL listens
+        for a reset only then), at most RESET_MSG_WAIT_S after the alarm, and in any
+        case until ALARM_REPORT_DELAY_S after it."""
+        deadline = self._critical_at + RESET_MSG_WAIT_S
+        while self._awaiting_reset_msg:
+            left = deadline - self.clock.now()
+            if left <= 0:
+                break
+            line = self._next_line(min(left, 0.1))
+            if line is not None and line.kind == "banner":
+                return  # the board reset on its own: nothing left to wait for
+        if self._awaiting_reset_msg:
+            self.messages.append(
+                f"no [MSG:Reset to continue] within {RESET_MSG_WAIT_S:g} s of the alarm; "
+                "resetting anyway"
             )
-        self._needs_reset = False
+            self._awaiting_reset_msg = False
+        rest = self._critical_at + ALARM_REPORT_DELAY_S - self.clock.now()
+        if rest > 0:
+            self.clock.sleep(rest)
+
+    def _soft_reset(self, why: str) -> None:
+        """0x18, then the banner (which also swallows any late ``ok``); after a hard
+        or soft limit only once GRBL listens; a reset without a banner is sent once more."""
+        for attempt in (1, 2):
+            if self._awaiting_reset_msg:
+                self._wait_reset_message()
+            note = f"soft reset: {why}" + ("" if attempt == 1 else " (again: no banner)")
+            self.bus.write(protocol.SOFT_RESET, device=self.name, note=note)
+            self._ready = False
+            if self._wait_banner(max(1.0, self.bus.timeout_s)):
+                self._needs_reset = False
+                return
+        raise self._error(
+            DeviceTimeout,
+            f"no banner after the soft reset, sent twice ({why})",
+            request="0x18",
+        )
 
     def _attach(self) -> GrblStatus | None:
         """Open the port gently (docs/reference.md §5) and read ``$$``; nothing is reset that answers.

@@ -11,6 +11,20 @@ docs/reference.md §5 ("GRBL, as the real firmware behaves"):
   for ``Hold:0`` or Idle, then soft reset: GRBL keeps its position and raises
   no alarm. A stop that had to reset during motion says so (``position_lost``
   event) and the next connect homes when homing is enabled.
+- A failed move never leaves the stage moving: a wait that ends in a timeout
+  or an error (no ``ok``, not Idle at the target in time, Door/Sleep) ends
+  with the stop procedure before the error is raised. An alarm needs none:
+  GRBL has stopped the steppers itself.
+- Timeouts follow the feed override in force (the ``Ov:`` field, its lowest
+  value since the move began): a move at ``Ov:10`` may take ten times as long.
+- Limit switches: after a hard limit (``ALARM:1``) recovery reads ``Pn:``. A
+  switch still pressed is homed off when homing is enabled; otherwise the
+  stage stays locked with a message naming the switch and what to do: stock
+  GRBL re-alarms the moment a move lets a switch go (the pin-change
+  interrupt of limits.c), so "unlock, then move off" would only loop.
+- ``$22=1`` with ``home_on_start: false``: an unlock with ``$X`` is said (a
+  ``warning`` event, and :attr:`messages`): the machine position, and the
+  soft limits with it, count from wherever the machine powered up.
 
 Moves are absolute, in machine coordinates (``G53 G1 X… Y… Z… F…``), after
 ``G90 G21``. ``ok`` to a motion line only means GRBL has planned it, so
@@ -28,14 +42,30 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Mapping
+from typing import Any
 
 from drivers.base import AXES, Clock, Stage, Vec3
 from drivers.bus import Bus
 from drivers.config import GrblConfig
-from drivers.errors import DeviceTimeout, StageError
+from drivers.errors import DeviceError, DeviceTimeout, StageAlarm, StageError, TravelLimitError
 from drivers.grbl.protocol import FEED_HOLD, MOVING_STATES, GrblStatus
 from drivers.grbl.session import BANNER_BRIEF_S, BOOT_WAIT_S, EventHook, GrblSession
 from drivers.grbl.settings import GrblSettings
+
+
+class SoftLimitTargetError(TravelLimitError):
+    """A target outside GRBL's soft-limit box ($20=1, $13x); nothing was sent.
+
+    A travel error (exit 2: the bench or the target is wrong, not the hardware).
+    """
+
+    def __init__(
+        self, axis: str, value: float, limits: tuple[float, float], message: str, **kw: Any
+    ) -> None:
+        self.axis = axis
+        self.value = value
+        self.limits = limits
+        StageError.__init__(self, message, **kw)
 
 
 class GrblStage(GrblSession, Stage):
@@ -135,10 +165,38 @@ class GrblStage(GrblSession, Stage):
             self._event("stage_recovery", action="$H", reason="position lost")
             self._home_cycle()
         elif status.state == "Alarm" or self._locked:
-            self._command("$X")
-            self._locked = False
+            self._unlock(settings)
         self._command("G90 G21")
         self._ready = True
+
+    def _unlock(self, settings: GrblSettings) -> None:
+        """``$X``; with homing enabled and no ``$H`` on this connection, say what it means."""
+        self._command("$X")
+        self._locked = False
+        if settings.homing_enabled and not self._homed:
+            message = (
+                "GRBL was unlocked with $X without homing ($22=1, home_on_start: false): its "
+                "machine position"
+                + (", and the soft-limit box ($20=1) with it," if settings.soft_limits else "")
+                + " counts from wherever the machine was when it powered up, not from the "
+                "switches. Set home_on_start: true, or home first (orthod devices home)"
+            )
+            self.messages.append(message)
+            self._event("warning", reason="unlocked_without_homing", message=message)
+
+    def _pressed_switch_error(self, pins: str, alarm: int, settings: GrblSettings) -> StageError:
+        names = " and ".join(f"{p} limit switch" for p in pins)
+        err = self._error(
+            StageError,
+            f"after ALARM:{alarm} the {names} {'is' if len(pins) == 1 else 'are'} still "
+            f"pressed (Pn:{pins}); homing is disabled ($22=0), and stock GRBL raises "
+            "ALARM:1 again the moment a move lets the switch go, so the stage was left "
+            "locked (nothing unlocked or moved). Either enable homing ($22=1) and home "
+            "(orthod devices home), or disable hard limits ($21=0), jog off the switch, "
+            "and enable them again ($21=1)",
+        )
+        self._event("limit_switch_pressed", pins=pins, alarm=alarm, message=err.reason)
+        return err
 
     def _recover(self) -> None:
         """After an alarm: soft reset (no '?' first: a critical alarm answers none),
@@ -150,13 +208,15 @@ class GrblStage(GrblSession, Stage):
         self._refuse_if_moving(status)
         settings = self.settings or self._read_settings()
         lost = self._position_lost
-        if self.home_on_start or (lost and settings.homing_enabled):
-            action = "$H"
+        pins = self.limit_pins(status)
+        if self.home_on_start or ((lost or pins) and settings.homing_enabled):
+            action = "$H"  # homing pulls off a pressed switch
             self._home_cycle()
+        elif pins:
+            raise self._pressed_switch_error(pins, alarm, settings)
         elif status.state == "Alarm" or self._locked:
             action = "$X"
-            self._command("$X")
-            self._locked = False
+            self._unlock(settings)
         else:
             action = "none"
         self._command("G90 G21")
@@ -240,11 +300,15 @@ class GrblStage(GrblSession, Stage):
         for axis, value in zip(AXES, target, strict=True):
             lo, hi = box[axis]
             if not lo - 1e-9 <= value <= hi + 1e-9:
-                raise self._error(
-                    StageError,
+                raise SoftLimitTargetError(
+                    axis,
+                    value,
+                    (lo, hi),
                     f"target {axis}={value:.4f} mm is outside GRBL's soft-limit box "
                     f"{axis} [{lo:g}, {hi:g}] ($20=1, $13x); travel_mm.{axis} is "
                     f"[{self.travel_mm[axis][0]:g}, {self.travel_mm[axis][1]:g}]; nothing was sent",
+                    device=self.name,
+                    bus=self.bus.name,
                 )
 
     def move_to(self, target: Vec3) -> None:
@@ -263,18 +327,56 @@ class GrblStage(GrblSession, Stage):
         start = self._mpos(self.query_status())
         words = " ".join(f"{a.upper()}{v:.4f}" for a, v in zip(AXES, target, strict=True))
         command = f"G53 G1 {words} F{self.feed_mm_min:g}"
+        self._lowest_override = self.feed_override
         self._begin_motion()
         try:
-            self._command(command)
-            timeout = settings.move_timeout_s(start, target, self.feed_mm_min)
-            self._wait_idle_at(target, timeout, command, settings)
+            try:
+                self._command(command)
+            except DeviceTimeout as exc:
+                # no ok: the line may have been planned and be running
+                raise self._stopped_after(exc, force=True) from None
+            try:
+                self._wait_idle_at(target, start, command, settings)
+            except StageAlarm:
+                raise  # GRBL stopped the steppers itself; the recovery resets
+            except DeviceError as exc:
+                if self._halted:  # a stop asked meanwhile has already done it
+                    raise
+                raise self._stopped_after(exc) from None
         finally:
             self._end_motion()
 
+    def _stopped_after(self, exc: DeviceError, *, force: bool = False) -> DeviceError:
+        """A failed wait ends with the stop procedure (feed hold, Hold:0, reset), so
+        the stage is never left moving; ``exc`` says so, or that the stop failed too.
+
+        Skipped when the last status report (after the move line's ``ok``) said
+        Idle, unless ``force`` (no ``ok``: the line may be running unseen)."""
+        if not force and self.last_status is not None and self.last_status.state == "Idle":
+            return exc  # it has just said it stands still: nothing to stop
+        try:
+            self._halted = False
+            self.bus.write(FEED_HOLD, device=self.name, note=f"feed hold: {exc.reason}")
+            self._finish_stop()
+            state = self.events[-1].get("state", "") if self.events else ""
+            exc.reason += f"; the stage was stopped (feed hold, then reset; it was {state})"
+        except DeviceError as stop_exc:
+            exc.reason += f"; stopping the stage failed too: {stop_exc}"
+            self._event("stop_failed", error=str(stop_exc), after=str(exc))
+        exc.args = (exc._compose(),)
+        return exc
+
+    def _move_timeout_s(self, start: Vec3, target: Vec3, settings: GrblSettings) -> float:
+        """The move's duration at the feed GRBL uses — F × the lowest override seen —
+        at its rate clamp and acceleration, ×1.5 + 5 s."""
+        feed = self.feed_mm_min * self._lowest_override / 100.0
+        return settings.move_timeout_s(start, target, feed)
+
     def _wait_idle_at(
-        self, target: Vec3, timeout_s: float, command: str, settings: GrblSettings
+        self, target: Vec3, start: Vec3, command: str, settings: GrblSettings
     ) -> None:
-        deadline = self.clock.now() + timeout_s
+        t0 = self.clock.now()
+        timeout_s = self._move_timeout_s(start, target, settings)
         idle_short = 0
         while True:
             if self._stop.is_set():
@@ -305,11 +407,18 @@ class GrblStage(GrblSession, Stage):
                 )
             else:
                 idle_short = 0
-            if self.clock.now() > deadline:
+            # an override lowered meanwhile (or first seen now) lengthens the wait
+            timeout_s = max(timeout_s, self._move_timeout_s(start, target, settings))
+            if self.clock.now() > t0 + timeout_s:
+                ov = (
+                    f" at feed override {self._lowest_override} %"
+                    if self._lowest_override != 100
+                    else ""
+                )
                 raise self._error(
                     DeviceTimeout,
                     f"move not finished within {timeout_s:.1f} s (its duration at GRBL's "
-                    f"rate and acceleration × 1.5 + 5 s); last state {status.state}",
+                    f"rate and acceleration{ov} × 1.5 + 5 s); last state {status.state}",
                     request=repr(command),
                 )
             self.clock.sleep(self.poll_interval_s)

@@ -23,7 +23,7 @@ from typing import Any, Literal
 import numpy as np
 
 from drivers.base import Bench, DisplacementSensors, Stage, vec3
-from drivers.errors import DeviceError
+from drivers.errors import DeviceError, StageAlarm
 from orthod.campaign.plan import Plan, PlannedPoint, approach_point, read_spacing_s
 from orthod.campaign.positioning import Positioner
 from orthod.config import CampaignConfig
@@ -215,6 +215,9 @@ class Sequencer:
                 if self.control.aborted:
                     raise RunAborted(self.control.abort_reason) from None
                 last = exc
+                # An alarm is not retried: the controller is locked until a
+                # recovery, and a retry would only meet the same latched alarm.
+                retrying = attempt < self.device_retries and not isinstance(exc, StageAlarm)
                 self.store.event(
                     "fault",
                     trajectory=p.trajectory,
@@ -222,8 +225,10 @@ class Sequencer:
                     attempt=attempt + 1,
                     device=exc.device,
                     error=str(exc),
-                    retrying=attempt < self.device_retries,
+                    retrying=retrying,
                 )
+                if not retrying:
+                    raise
         assert last is not None
         raise last
 

@@ -9,11 +9,14 @@
 
 JSON (``--json``, only JSON on stdout): ``{"sensors": {"a": mm, …},
 "encoders": {"x": mm, …}, "stage": {"x": mm, …}}``, a section the bench lacks
-left out; a sensor out of range reads ``null``, the JSON is still printed and
-the command exits 1 naming it on stderr. Exit 2: bad bench file or
-arguments, a target outside travel (naming axis and limit); exit 1: a
-hardware error (naming the device); 130 / 143: SIGINT / SIGTERM (the stage
-is stopped first).
+left out; a sensor out of range reads ``null`` and the JSON is still printed.
+``read`` then exits 1 naming it on stderr; ``move`` and ``home``, whose move
+succeeded, print a warning naming the sensor and exit 0 (sensors out of range
+at a target are normal while commissioning). Warnings the stage gives (an
+unlock without homing) go to stderr. Exit 2: bad bench file or arguments, a
+target outside travel or outside GRBL's soft-limit box (naming axis and
+limit); exit 1: a hardware error (naming the device); 130 / 143: SIGINT /
+SIGTERM (the stage is stopped first).
 """
 
 from __future__ import annotations
@@ -65,14 +68,30 @@ def _print(doc: dict[str, Any], as_json: bool) -> None:
                 typer.echo(f"  {name}  {_fmt(value)}")
 
 
-def _finish(bench: Bench, as_json: bool) -> None:
-    """Read, print, and exit 1 naming any sensor out of range."""
+def _finish(bench: Bench, as_json: bool, *, moved: bool = False) -> None:
+    """Read and print; a sensor out of range is exit 1 for a reading, a warning
+    after a move that succeeded (``moved``: the move is what was asked)."""
     doc, problems = read_bench(bench)
     _print(doc, as_json)
     for problem in problems:
-        _err(f"error: {problem}")
-    if problems:
+        _err(f"{'warning' if moved else 'error'}: {problem}")
+    if problems and not moved:
         raise typer.Exit(1)
+
+
+def _stage_warnings(bench: Bench, since: int) -> None:
+    """Print the stage's warning events after ``since`` (an unlock without homing)."""
+    events = getattr(bench.stage, "events", None)
+    if not isinstance(events, list):
+        return
+    for info in events[since:]:
+        if isinstance(info, dict) and info.get("event") == "warning":
+            _err(f"warning: {info.get('message', '')}")
+
+
+def _event_count(bench: Bench) -> int:
+    events = getattr(bench.stage, "events", None)
+    return len(events) if isinstance(events, list) else 0
 
 
 def _parse_target(text: str) -> tuple[float, float, float]:
@@ -159,11 +178,15 @@ def move_cmd(
             _err(f"error: {bench_file}: stage: the bench has no stage to move")
             raise typer.Exit(2)
         bench.stage.check_target(target)  # refused before anything is sent
-        bench.stage.connect()
-        bench.stage.move_to(target)
+        seen = _event_count(bench)
+        try:
+            bench.stage.connect()
+            bench.stage.move_to(target)
+        finally:
+            _stage_warnings(bench, seen)
         if not as_json:
             _err("at target ({:.4f}, {:.4f}, {:.4f}) mm".format(*target))
-        _finish(bench, as_json)
+        _finish(bench, as_json, moved=True)
 
     _run(bench_file, wire_log, action)
 
@@ -179,7 +202,7 @@ def home_cmd(bench_file: BenchArg, as_json: JsonOpt = False, wire_log: WireLogOp
         bench.stage.home()
         if not as_json:
             _err("homed")
-        _finish(bench, as_json)
+        _finish(bench, as_json, moved=True)
 
     _run(bench_file, wire_log, action)
 

@@ -1,6 +1,10 @@
 """The emulated GRBL 1.1 board's constants and EEPROM: its banner, its codes, its ``$$``.
 
-From gnea/grbl: the banner is report.c's ``report_init_message``; the error
+From gnea/grbl: the banner is report.c's ``report_init_message``; the
+messages are report.c's ``report_feedback_message`` texts; the 500 ms after
+an alarm line is report.c's ``report_alarm_message`` (``delay_ms(500)``); the
+override commands, limits and steps are config.h's ``CMD_*_OVR_*`` and
+``*_OVERRIDE*`` defaults (also doc/markdown/commands.md); the error
 and alarm numbers are ``doc/csv/error_codes_en_US.csv`` and
 ``alarm_codes_en_US.csv``; the planner holds 15 blocks (what ``$I`` reports
 in ``[OPT:V,15,128]``); the status-report refresh counts are report.c's
@@ -19,6 +23,20 @@ BANNER = f"Grbl {VERSION} ['$' for help]"
 BOOT_S = 0.05  # wall seconds from the port opening (DTR reset) to the banner
 UNLOCK_MSG = "[MSG:'$H'|'$X' to unlock]"
 RESET_MSG = "[MSG:Reset to continue]"
+CHECK_LIMITS_MSG = "[MSG:Check Limits]"
+#: report_alarm_message's delay after ``ALARM:N`` (wall seconds: the firmware's
+#: own time); in a critical alarm a reset received meanwhile is discarded
+ALARM_REPORT_DELAY_S = 0.5
+#: travel off a pressed limit switch before it lets go (mm along its axis)
+SWITCH_RELEASE_MM = 0.1
+# config.h: real-time override bytes and their limits (percent)
+CMD_FEED_OVR_RESET, CMD_FEED_OVR_COARSE_PLUS, CMD_FEED_OVR_COARSE_MINUS = 0x90, 0x91, 0x92
+CMD_FEED_OVR_FINE_PLUS, CMD_FEED_OVR_FINE_MINUS = 0x93, 0x94
+CMD_RAPID_OVR_RESET, CMD_RAPID_OVR_MEDIUM, CMD_RAPID_OVR_LOW = 0x95, 0x96, 0x97
+CMD_SPINDLE_OVR = range(0x99, 0x9E)  # reset, coarse +/−, fine +/−
+FEED_OVR_MIN, FEED_OVR_MAX = 10, 200
+SPINDLE_OVR_MIN, SPINDLE_OVR_MAX = 10, 200
+RAPID_OVR_MEDIUM, RAPID_OVR_LOW = 50, 25
 PLANNER_BLOCKS = 15
 AXIS_LETTERS = "XYZ"
 

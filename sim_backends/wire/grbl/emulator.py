@@ -17,7 +17,9 @@ where it comes from (the board itself, its motion and states:
   each end a line. The G-code subset and its errors:
   :mod:`sim_backends.wire.gcode`.
 - **Real-time bytes** act at once, even mid-line (commands.md): ``?``,
-  ``!``, ``~``, 0x18, 0x85.
+  ``!``, ``~``, 0x18, 0x85, and the overrides 0x90–0x9D (:mod:`.machine`).
+  In a critical alarm only 0x18 is heard, and only once GRBL has said
+  ``[MSG:Reset to continue]`` (report.c's 500 ms, :mod:`.machine`).
 - **Soft limits** (limits.c ``limits_soft_check``, system.c
   ``system_check_travel_limits``): with ``$20=1`` the machine space is
   [−``$13x``, 0] per axis (GRBL stores max travel negative); a G-code target
@@ -148,6 +150,8 @@ class GrblEmulator(GrblMachine, SocketLine):
             self.soft_reset()
         elif self._critical:
             return
+        elif 0x90 <= byte <= 0x9D:  # feed, rapid, spindle overrides
+            self.override(byte)
         elif byte == 0x21:  # !
             self._feed_hold()
         elif byte == 0x7E:  # ~
@@ -181,9 +185,10 @@ class GrblEmulator(GrblMachine, SocketLine):
                     return
                 for byte in data:
                     if byte in (0x3F, 0x21, 0x7E, 0x18) or byte >= 0x80:
+                        resets = self.resets
                         self._realtime(byte)
-                        if byte == 0x18:
-                            buf.clear()
+                        if byte == 0x18 and self.resets > resets:
+                            buf.clear()  # a reset acted on flushes the serial buffer
                         continue
                     if byte in (0x0A, 0x0D):
                         # Like GRBL, CR and LF each end a line: CR LF is two lines
@@ -341,6 +346,7 @@ class GrblEmulator(GrblMachine, SocketLine):
             fail = self.faults.homing_fails
             self._homing = True
             self._pins = ""
+            self._pin_side = {}
             now = self.clock.now()
             seek = max(float(self.values[25]), 1e-6) / 60.0
             accel = float(self._axis(120).min())
@@ -431,6 +437,7 @@ class GrblEmulator(GrblMachine, SocketLine):
                 if len(self._planner) < PLANNER_BLOCKS:
                     now = self.clock.now()
                     move = Move(base, target, rate / 60.0, accel, now, jog=jog)
+                    move.rapid, move.rapid_mm_s = blk.motion == 0, rapid / 60.0
                     self._planner.append(move)
                     if len(self._planner) == 1:
                         self._start(move, now)

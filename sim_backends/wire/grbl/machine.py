@@ -29,12 +29,33 @@ Written from GRBL 1.1's own documentation and sources (gnea/grbl):
   the parser modes reset (gc_init), and, when in Alarm,
   ``[MSG:'$H'|'$X' to unlock]`` (protocol.c, start of
   ``protocol_main_loop``: an alarm survives a reset).
-- **Critical alarms** (protocol.c: ``ALARM:1`` hard limit, ``ALARM:2`` soft
-  limit): ``ALARM:N`` then ``[MSG:Reset to continue]``, then GRBL blocks in a
-  loop waiting for a reset: no ``?`` answered, no line executed (lines sent
-  meanwhile are flushed by the reset). A soft-limit alarm raised while
-  planning a line holds that line's ``ok`` back until the reset: the late
-  ``ok`` comes after the reset, before the banner.
+- **Critical alarms** (protocol.c ``protocol_exec_rt_system``: ``ALARM:1``
+  hard limit, ``ALARM:2`` soft limit): ``ALARM:N``, then report.c's
+  ``report_alarm_message`` waits 500 ms (``delay_ms(500)``, wall time:
+  :data:`~.board.ALARM_REPORT_DELAY_S`), then ``[MSG:Reset to continue]``,
+  and protocol.c clears any reset received meanwhile
+  (``system_clear_exec_state_flag(EXEC_RESET)``): a 0x18 sent within those
+  500 ms is discarded (counted in ``discarded_resets``) and GRBL goes on
+  waiting. It blocks in a loop until a reset: no ``?`` answered, no line
+  executed (lines sent meanwhile are flushed by the reset). A soft-limit
+  alarm raised while planning a line holds that line's ``ok`` back until the
+  reset: the late ``ok`` comes after the reset, before the banner.
+- **Limit switches** (limits.c, the limit pin-change interrupt; report.c's
+  ``Pn:``): a hard limit (the ``alarm_at_move`` fault with ``alarm_code: 1``)
+  leaves its switch pressed: ``Pn:X`` (the axis that hit it) in every status
+  report until it lets go. After a reset with a switch pressed GRBL says
+  ``[MSG:Check Limits]`` and stays in Alarm (protocol.c, config.h's default
+  ``CHECK_LIMITS_AT_INIT``). The interrupt fires on either edge and stock
+  GRBL (no ``HARD_LIMIT_FORCE_STATE_CHECK``) does not look at the pin: a move
+  that carries the carriage :data:`~.board.SWITCH_RELEASE_MM` off the switch
+  releases it and trips ``ALARM:1`` again (a reset in motion, the position
+  lost). Homing clears the switches (``$H`` ignores them while it runs).
+- **Overrides** (config.h ``CMD_FEED_OVR_*``, ``CMD_RAPID_OVR_*``,
+  ``CMD_SPINDLE_OVR_*``; protocol.c): 0x90 feed 100 %, 0x91/0x92 ±10 %,
+  0x93/0x94 ±1 %, within [10, 200] %; 0x95/0x96/0x97 rapids 100/50/25 %;
+  0x99–0x9D the spindle's (kept, nothing spins). A change is reported at once:
+  the next status report carries ``Ov:feed,rapid,spindle`` (report.c sets
+  ``report_ovr_counter`` to 0). Its effect on motion: :mod:`.motion`.
 - **Power-up** (main.c ``HOMING_INIT_LOCK``): in Alarm when ``$22=1``.
 
 Positions: the model (:class:`~sim_backends.bench.BenchModel`) is the one
@@ -51,6 +72,7 @@ sleeping.
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 
@@ -61,13 +83,32 @@ from sim_backends.wire.faults import GrblFaults
 from sim_backends.wire.gcode import Modal
 from sim_backends.wire.grbl.board import (
     ALARM_ABORT_CYCLE,
+    ALARM_HARD_LIMIT,
     ALARM_HOMING_RESET,
+    ALARM_REPORT_DELAY_S,
     AXIS_LETTERS,
     BANNER,
+    CHECK_LIMITS_MSG,
+    CMD_FEED_OVR_COARSE_MINUS,
+    CMD_FEED_OVR_COARSE_PLUS,
+    CMD_FEED_OVR_FINE_MINUS,
+    CMD_FEED_OVR_FINE_PLUS,
+    CMD_FEED_OVR_RESET,
+    CMD_RAPID_OVR_LOW,
+    CMD_RAPID_OVR_MEDIUM,
+    CMD_RAPID_OVR_RESET,
+    CMD_SPINDLE_OVR,
     CRITICAL,
+    FEED_OVR_MAX,
+    FEED_OVR_MIN,
     OVR_BUSY,
     OVR_IDLE,
+    RAPID_OVR_LOW,
+    RAPID_OVR_MEDIUM,
     RESET_MSG,
+    SPINDLE_OVR_MAX,
+    SPINDLE_OVR_MIN,
+    SWITCH_RELEASE_MM,
     UNLOCK_MSG,
     WCO_BUSY,
     WCO_IDLE,
@@ -109,6 +150,16 @@ class GrblMachine:
         self._idle_hold = False  # '!' while Idle: Hold:0 until '~' or reset
         self._homing = False
         self._pins = ""  # Pn: limit inputs triggered
+        #: per pressed switch's axis index, the direction (±1) that ran into it
+        self._pin_side: dict[int, float] = {}
+        # a critical alarm's 500 ms: when its ALARM line went out (wall s), and
+        # whether GRBL listens for a reset yet ([MSG:Reset to continue] sent)
+        self._critical_at = 0.0
+        self._reset_listening = False
+        self.discarded_resets = 0  # resets that came within the 500 ms (for tests)
+        self.feed_ov = 100  # % (config.h DEFAULT_FEED_OVERRIDE)
+        self.rapid_ov = 100
+        self.spindle_ov = 100
         self._generation = 0  # bumped by every reset: lines queued before it are flushed
         self._report_wco = 0  # report.c refresh counters
         self._report_ovr = 0
@@ -177,6 +228,15 @@ class GrblMachine:
     def advance(self) -> None:
         """Bring the board up to ``clock.now()``: finish blocks, start the next, trip faults."""
         with self._lock:
+            if (
+                self._critical
+                and not self._reset_listening
+                and time.monotonic() >= self._critical_at + ALARM_REPORT_DELAY_S
+            ):
+                # report_alarm_message's delay is over: the message, then GRBL
+                # listens for a reset (one sent before is gone)
+                self._reset_listening = True
+                self._push(RESET_MSG)
             now = self.clock.now()
             while self._planner:
                 blk = self._planner[0]
@@ -188,19 +248,23 @@ class GrblMachine:
                 end = blk.t0 + blk.duration
                 if blk.alarm_at is not None and now >= blk.t0 + blk.alarm_at:
                     self._settle(blk.position(blk.t0 + blk.alarm_at))
-                    self._pins = AXIS_LETTERS[int(np.argmax(np.abs(blk.target - blk.start)))]
-                    self._raise_alarm(self.faults.alarm_code)
+                    if blk.releases:  # the switch let go: no longer pressed
+                        self._pins, self._pin_side = "", {}
+                    elif blk.alarm_code == ALARM_HARD_LIMIT:  # it hit one: pressed now
+                        axis = int(np.argmax(np.abs(blk.target - blk.start)))
+                        self._pins = AXIS_LETTERS[axis]
+                        self._pin_side = {axis: float(np.sign(blk.target[axis] - blk.start[axis]))}
+                    self._raise_alarm(blk.alarm_code)
                     return
                 if now < end:
                     return
                 if blk.kind != "dwell":
                     self._settle(blk.target)
-                if blk.kind == "move" and blk.length > 0:
-                    self._pins = ""  # moved off the switch
                 if blk.kind == "home":
                     self._homing = False
                     self._alarm = False
                     self._pins = ""
+                    self._pin_side = {}
                 self._planner.pop(0)
                 blk.done_event.set()
                 if self._planner:
@@ -210,11 +274,33 @@ class GrblMachine:
         """Block ``blk`` begins at ``t0`` from where the carriage stands."""
         blk.t0 = t0
         if blk.kind == "move" and blk.length > 0:
+            # the overrides in force now (a block takes them when it starts)
+            blk.replan(blk.start, self._rate(blk), t0)
             self.moves += 1
             if self.faults.alarm_at_move == self.moves:
                 blk.alarm_at = 0.5 * blk.duration  # a limit switch hit mid-travel
+                blk.alarm_code = self.faults.alarm_code
+            self._switch_release(blk)
         if self._idle_hold:
             blk.hold_at = t0  # planned during a hold: waits, standing still
+
+    def _rate(self, blk: Move) -> float:
+        """The block's rate under the overrides in force, mm/s (planner.c)."""
+        if blk.jog:
+            return blk.nominal_mm_s  # jogs take no override (jog.c)
+        if blk.rapid:
+            return blk.rapid_mm_s * self.rapid_ov / 100.0
+        return min(blk.nominal_mm_s * self.feed_ov / 100.0, blk.rapid_mm_s)
+
+    def _switch_release(self, blk: Move) -> None:
+        """A move off a pressed switch: it lets go SWITCH_RELEASE_MM on, and the
+        pin change trips ALARM:1 (limits.c: stock GRBL does not check the pin)."""
+        for axis, side in self._pin_side.items():
+            d = float(blk.target[axis] - blk.start[axis])
+            if d * side < 0 and abs(d) > SWITCH_RELEASE_MM:
+                e = blk.time_at(SWITCH_RELEASE_MM / abs(d) * blk.length)
+                if blk.alarm_at is None or e < blk.alarm_at:
+                    blk.alarm_at, blk.alarm_code, blk.releases = e, ALARM_HARD_LIMIT, True
 
     def _settle(self, where: np.ndarray) -> None:
         """The carriage ends a block (or is stopped) at ``where``: whole steps, the model follows."""
@@ -238,7 +324,10 @@ class GrblMachine:
         if code in CRITICAL:
             self._critical = True
             self._held_ok = hold_ok
-            self._push(f"ALARM:{code}", RESET_MSG)
+            # [MSG:Reset to continue] follows report_alarm_message's 500 ms (advance)
+            self._critical_at = time.monotonic()
+            self._reset_listening = False
+            self._push(f"ALARM:{code}")
         else:
             self._push(f"ALARM:{code}")
 
@@ -303,14 +392,18 @@ class GrblMachine:
                 self._report_ovr -= 1
             else:
                 self._report_ovr = (OVR_BUSY if busy else OVR_IDLE) - 1
-                parts.append("Ov:100,100,100")
+                parts.append(f"Ov:{self.feed_ov},{self.rapid_ov},{self.spindle_ov}")
         return "<" + "|".join(parts) + ">"
 
     # -- real-time commands --------------------------------------------------------
-    def soft_reset(self) -> None:
-        """0x18 (mc_reset, then the main loop's re-initialisation)."""
+    def soft_reset(self) -> bool:
+        """0x18 (mc_reset, then the main loop's re-initialisation); False when discarded
+        (within a critical alarm's 500 ms, before [MSG:Reset to continue])."""
         with self._lock:
             self.advance()
+            if self._critical and not self._reset_listening:
+                self.discarded_resets += 1
+                return False
             self.resets += 1
             now = self.clock.now()
             blk = self._planner[0] if self._planner else None
@@ -336,9 +429,57 @@ class GrblMachine:
             self.modal = Modal()
             self._report_wco = self._report_ovr = 0
             lines += ["", BANNER]
+            if self._pins:
+                # CHECK_LIMITS_AT_INIT: a limit switch pressed at start-up
+                self._alarm = True
+                lines.append(CHECK_LIMITS_MSG)
             if self._alarm:
                 lines.append(UNLOCK_MSG)
         self._push(*lines)
+        return True
+
+    def override(self, byte: int) -> None:
+        """A feed, rapid or spindle override byte (config.h CMD_*_OVR_*)."""
+        with self._lock:
+            self.advance()
+            feed, rapid, spindle = self.feed_ov, self.rapid_ov, self.spindle_ov
+            steps = {
+                CMD_FEED_OVR_COARSE_PLUS: 10,
+                CMD_FEED_OVR_COARSE_MINUS: -10,
+                CMD_FEED_OVR_FINE_PLUS: 1,
+                CMD_FEED_OVR_FINE_MINUS: -1,
+            }
+            if byte == CMD_FEED_OVR_RESET:
+                feed = 100
+            elif byte in steps:
+                feed = min(max(feed + steps[byte], FEED_OVR_MIN), FEED_OVR_MAX)
+            elif byte in (CMD_RAPID_OVR_RESET, CMD_RAPID_OVR_MEDIUM, CMD_RAPID_OVR_LOW):
+                rapid = {
+                    CMD_RAPID_OVR_RESET: 100,
+                    CMD_RAPID_OVR_MEDIUM: RAPID_OVR_MEDIUM,
+                    CMD_RAPID_OVR_LOW: RAPID_OVR_LOW,
+                }[byte]
+            elif byte in CMD_SPINDLE_OVR:
+                i = byte - CMD_SPINDLE_OVR.start
+                spindle = (
+                    100
+                    if i == 0
+                    else min(
+                        max(spindle + (10, -10, 1, -1)[i - 1], SPINDLE_OVR_MIN), SPINDLE_OVR_MAX
+                    )
+                )
+            else:
+                return
+            if (feed, rapid, spindle) == (self.feed_ov, self.rapid_ov, self.spindle_ov):
+                return
+            self.feed_ov, self.rapid_ov, self.spindle_ov = feed, rapid, spindle
+            self._report_ovr = 0  # report.c: the change is reported at once
+            blk = self._planner[0] if self._planner else None
+            if blk is not None and blk.kind == "move" and blk.hold_at is None:
+                now = self.clock.now()
+                blk.replan(
+                    self._to_steps(blk.position(now)) / self._axis(100), self._rate(blk), now
+                )
 
     def _feed_hold(self) -> None:
         with self._lock:
@@ -365,7 +506,9 @@ class GrblMachine:
             if blk.hold_at is None or not blk.hold_complete(now):
                 return  # resume only a complete hold
             here = blk.position(now)
-            rest = Move(here, blk.target, blk.v or 1e-9, blk.a, now, blk.kind, blk.jog)
+            rest = Move(here, blk.target, blk.nominal_mm_s, blk.a, now, blk.kind, blk.jog)
+            rest.rapid, rest.rapid_mm_s = blk.rapid, blk.rapid_mm_s
+            rest.replan(here, self._rate(rest) if blk.kind == "move" else blk.v or 1e-9, now)
             rest.done_event = blk.done_event
             self._planner[0] = rest
             self._idle_hold = False

@@ -7,6 +7,15 @@ or as a triangle when too short to reach it. A feed hold
 (protocol.c, ``protocol_exec_rt_system``) decelerates at the block's
 acceleration from the speed it had, and is complete (``Hold:0``) once
 stopped. Distances in mm along the move, times in model seconds.
+
+Overrides (protocol.c, ``protocol_exec_rt_system``; planner.c,
+``plan_compute_profile_nominal_speed``): a feed block's rate is its F × the
+feed override, capped at the axes' rapid rate; a G0's is the rapid rate ×
+the rapid override; jogs and homing take no override. A block that starts
+takes the overrides then in force; one under way when an override changes is
+re-planned from where it stands (:meth:`Move.replan`, simplified: from rest,
+where GRBL's planner keeps the speed it has — the path is the same, the
+timing close).
 """
 
 from __future__ import annotations
@@ -38,8 +47,24 @@ class Move:
         self.target = np.asarray(target, dtype=float)
         self.kind = kind
         self.jog = jog
-        self.length = float(np.linalg.norm(self.target - self.start))
+        self.dwell_s = dwell_s
         self.a = max(accel_mm_s2, 1e-9)
+        #: mm/s: the programmed rate (F clamped to the axes' limits, or the rapid
+        #: rate of a G0) and the axes' rapid rate along the move, before overrides
+        self.nominal_mm_s = rate_mm_s
+        self.rapid_mm_s = rate_mm_s
+        self.rapid = False  # a G0: the rapid override applies, not the feed one
+        self._profile(self.start, rate_mm_s)
+        self.t0 = t0
+        self.hold_at: float | None = None  # model time of the feed hold
+        self.done_event = threading.Event()
+        self.alarm_at: float | None = None  # an alarm trips at this elapsed time
+        self.alarm_code = 1  # … this one
+        self.releases = False  # … because a pressed limit switch lets go
+
+    def _profile(self, start: np.ndarray, rate_mm_s: float) -> None:
+        self.start = np.asarray(start, dtype=float)
+        self.length = float(np.linalg.norm(self.target - self.start))
         v = max(rate_mm_s, 1e-9)
         if self.length <= 0:
             self.v, self.t_acc, self.t_cruise = 0.0, 0.0, 0.0
@@ -49,11 +74,35 @@ class Move:
         else:  # never reaches the rate: a triangle
             self.v = math.sqrt(self.a * self.length)
             self.t_acc, self.t_cruise = self.v / self.a, 0.0
-        self.duration = dwell_s if kind == "dwell" else 2 * self.t_acc + self.t_cruise
+        self.duration = self.dwell_s if self.kind == "dwell" else 2 * self.t_acc + self.t_cruise
+
+    def replan(self, start: np.ndarray, rate_mm_s: float, t0: float) -> None:
+        """Go on from ``start`` (where the carriage stands, mm) at ``rate_mm_s`` from ``t0``.
+
+        A pending alarm keeps its place on the path: it trips at the same point.
+        """
+        trip = None
+        if self.alarm_at is not None:
+            trip = self.position(self.t0 + self.alarm_at)
+        self._profile(start, rate_mm_s)
         self.t0 = t0
-        self.hold_at: float | None = None  # model time of the feed hold
-        self.done_event = threading.Event()
-        self.alarm_at: float | None = None  # a fault trips at this elapsed time
+        if trip is not None:
+            self.alarm_at = self.time_at(float(np.linalg.norm(trip - self.start)))
+
+    def time_at(self, dist: float) -> float:
+        """Elapsed time (s) at which ``dist`` mm of the move are covered (s is monotonic)."""
+        if dist <= 0 or self.length <= 0:
+            return 0.0
+        if dist >= self.length:
+            return self.duration
+        lo, hi = 0.0, self.duration
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            if self.s(mid) < dist:
+                lo = mid
+            else:
+                hi = mid
+        return hi
 
     def s(self, e: float) -> float:
         """Distance covered after ``e`` s of motion."""
