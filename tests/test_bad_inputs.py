@@ -107,6 +107,16 @@ def hardware(fn: Callable[[dict], object]) -> Callable:
     return prepare
 
 
+def program(body: str) -> Callable:
+    """``orthod compensate`` of a finished run with a G-code program of this content."""
+
+    def prepare(workdir: Path, run: Path) -> list[str]:
+        (workdir / "prog.gcode").write_text(body)
+        return ["compensate", str(run), "prog.gcode", "-o", "out.gcode"]
+
+    return prepare
+
+
 def samples(fn: Callable[[list[str]], list[str]]) -> Callable:
     """A copy of a finished run's samples.csv, its lines changed by ``fn``."""
 
@@ -1007,6 +1017,74 @@ CASES: list[Case] = [
         1,
         "(ENAMETOOLONG)",
         campaign(lambda d: d.update(output={"dir": "d" * 300}), "run"),
+    ),
+    # -- G-code that orthod cannot follow (issue 23): refused naming the line
+    Case(
+        "gcode-m98",
+        '`M98 P"park.g"` (a macro), then `G91 G1 X5`',
+        "compensate",
+        2,
+        "prog.gcode:3: 'G91 G1 X5 F300': a relative move of X from a position orthod "
+        "does not know (unknown since line 2: M98 runs another program)",
+        program('G0 X10 Y10 Z10\nM98 P"park.g"\nG91 G1 X5 F300\n'),
+    ),
+    Case(
+        "gcode-m98-abs",
+        '`M98 P"park.g"`, then `G90 G1 X20` (Y, Z unknown)',
+        "compensate",
+        2,
+        "prog.gcode:3: 'G90 G1 X20 F300': a feed move from a position orthod does not "
+        "know (Y, Z unknown since line 2",
+        program('G0 X10 Y10 Z10\nM98 P"park.g"\nG90 G1 X20 F300\n'),
+    ),
+    Case(
+        "gcode-g65",
+        "`G65 P9810` (a macro call), then `G1 X5`",
+        "compensate",
+        2,
+        "unknown since line 2: G65 calls a macro",
+        program("G0 X10 Y10 Z10\nG65 P9810 X5\nG1 X5 F300\n"),
+    ),
+    Case(
+        "gcode-oword",
+        "an O-word call `o<park> call`, then `G1 Y5`",
+        "compensate",
+        2,
+        "unknown since line 2: an O-word: subprogram flow",
+        program("G0 X10 Y10 Z10\no<park> call\nG1 Y5 F300\n"),
+    ),
+    Case(
+        "gcode-f0",
+        "`F0`",
+        "compensate",
+        2,
+        "prog.gcode:2: 'G1 X5 F0': F0: a feed rate must be positive",
+        program("G0 X1 Y1 Z1\nG1 X5 F0\n"),
+    ),
+    Case(
+        "gcode-f-neg",
+        "`F-100`",
+        "compensate",
+        2,
+        "prog.gcode:2: 'G1 X5 F-100': F-100: a feed rate must be positive",
+        program("G0 X1 Y1 Z1\nG1 X5 F-100\n"),
+    ),
+    Case(
+        "gcode-r-ij",
+        "an arc with both `R` and `I`/`J`",
+        "compensate",
+        2,
+        "prog.gcode:2: 'G2 X20 Y10 R5 I5 J0 F300': an arc with both R and I, J",
+        program("G0 X10 Y10 Z10\nG2 X20 Y10 R5 I5 J0 F300\n"),
+    ),
+    Case(
+        "gcode-arc-off",
+        "an arc end 0.9 mm off its circle (radius 1000 mm)",
+        "compensate",
+        2,
+        "prog.gcode:2: 'G2 X10 Y10.9 I0 J1000 F300': the arc's end point is 0.9000 mm "
+        "off its circle",
+        program("G0 X10 Y10 Z10\nG2 X10 Y10.9 I0 J1000 F300\n"),
     ),
 ]
 

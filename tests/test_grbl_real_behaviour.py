@@ -443,3 +443,18 @@ def test_devices_move_outside_the_soft_limit_box_is_exit_2(tmp_path, capsys) -> 
         assert code == 2, err
         assert "outside GRBL's soft-limit box x [-50, 0]" in err and "nothing was sent" in err
         assert "Traceback" not in err
+
+
+def test_homing_that_does_not_finish_in_time_is_stopped_by_a_reset() -> None:
+    stage, fake, _ = stage_on(
+        [
+            *connected_steps(dollars())[:3],
+            (b"$H\n", b""),  # never answers
+            (b"\x18", b"ALARM:6\r\n" + BANNER_BYTES + LOCKED),  # GRBL: reset during homing
+        ],
+        home_on_start=True,
+        home_timeout_s=3.0,
+    )
+    with pytest.raises(DeviceTimeout, match=r"homing was stopped \(soft reset\)"):
+        stage.connect()
+    fake.assert_done()

@@ -241,7 +241,17 @@ class GrblStage(GrblSession, Stage):
         self._begin_motion()
         try:
             # GRBL may not answer '?' while homing: wait for the ok, do not poll.
-            self._command("$H", timeout_s=timeout, abort_on_stop=True)
+            try:
+                self._command("$H", timeout_s=timeout, abort_on_stop=True)
+            except DeviceTimeout as exc:
+                # GRBL ignores a feed hold while homing: only a reset stops it
+                try:
+                    self._soft_reset("stop: $H not finished in time")
+                    exc.reason += "; homing was stopped (soft reset)"
+                except DeviceError as stop_exc:
+                    exc.reason += f"; stopping the homing cycle failed too: {stop_exc}"
+                exc.args = (exc._compose(),)
+                raise
         finally:
             self._end_motion()
         self._locked = False

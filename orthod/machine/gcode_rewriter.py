@@ -238,7 +238,7 @@ class Rewriter:
         for a in axes:
             i = "XYZ".index(a)
             self.pos[i] = self.q[i] = None
-        self.lost_at = f"line {line.number} ({what})"
+        self.lost_at = f"line {line.number}: {what}"
 
     def _unknown_note(self) -> str:
         return f"; the position is unknown since {self.lost_at}"
@@ -344,7 +344,7 @@ class Rewriter:
                 elif g in ("94", "95"):
                     self.inverse_time = False
                 elif g == "29":
-                    self._lose_position(line, "G29, bed probing moves on its own")
+                    self._lose_position(line, "G29 probes the bed, moving on its own")
                 passed_g.append(g)
             else:
                 raise self._refuse(line, f"G{g} is not a code orthod knows how to rewrite")

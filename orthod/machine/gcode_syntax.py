@@ -131,7 +131,7 @@ def read_block(body: str) -> Block:
     if body.startswith("$"):
         return Block("moves-unseen", [], "", "a GRBL '$' command")
     if O_WORD.match(body):
-        return Block("moves-unseen", [], "", "an O-word (subprogram flow)")
+        return Block("moves-unseen", [], "", "an O-word: subprogram flow")
     if body.startswith("/"):
         raise ValueError("block delete '/': the output would depend on a switch")
     m = EXTENDED.match(body)
@@ -151,9 +151,9 @@ def read_block(body: str) -> Block:
     for letter, value in words:
         n = float(value)
         if letter in "Mm" and n.is_integer() and int(n) in CALL_M:
-            return Block("moves-unseen", words, label, f"M{int(n)} (runs another program)")
+            return Block("moves-unseen", words, label, f"M{int(n)} runs another program")
         if letter in "Gg" and code_key(value) in CALL_G:
-            return Block("moves-unseen", words, label, f"G{code_key(value)} (a macro call)")
+            return Block("moves-unseen", words, label, f"G{code_key(value)} calls a macro")
     first = words[0] if words else None
     if (
         first
