@@ -21,7 +21,8 @@ from test_wire_grbl_dro import QUIET, Client, bench_on, make_grbl, state_of, unl
 
 from drivers.bus import Bus
 from drivers.errors import DeviceTimeout, StageAlarm, StageError, TravelLimitError
-from drivers.grbl import GrblSettings, GrblStage
+from drivers.grbl import GrblSettings
+from drivers.grbl.stage import GrblStage
 from drivers.hardware_bench import open_hardware_bench
 from sim_backends.config import SimConfig
 from sim_backends.wire.bench import WireBench

@@ -56,11 +56,13 @@ def _fmt(value: float | None) -> str:
     return "   —(out of range)" if value is None else f"{value:+12.4f} mm"
 
 
-def _print(doc: dict[str, Any], as_json: bool) -> None:
+def _print(doc: dict[str, Any], as_json: bool, stage_position: str) -> None:
+    """Print one reading; ``stage_position`` names the stage's position in its
+    controller's words (:attr:`drivers.base.Stage.position_name`)."""
     if as_json:
         typer.echo(json.dumps(doc))
         return
-    titles = {"sensors": "sensors", "encoders": "encoders", "stage": "stage (GRBL MPos)"}
+    titles = {"sensors": "sensors", "encoders": "encoders", "stage": f"stage ({stage_position})"}
     for section, title in titles.items():
         if section in doc:
             typer.echo(f"{title}:")
@@ -72,26 +74,17 @@ def _finish(bench: Bench, as_json: bool, *, moved: bool = False) -> None:
     """Read and print; a sensor out of range is exit 1 for a reading, a warning
     after a move that succeeded (``moved``: the move is what was asked)."""
     doc, problems = read_bench(bench)
-    _print(doc, as_json)
+    _print(doc, as_json, bench.stage.position_name if bench.stage is not None else "")
     for problem in problems:
         _err(f"{'warning' if moved else 'error'}: {problem}")
     if problems and not moved:
         raise typer.Exit(1)
 
 
-def _stage_warnings(bench: Bench, since: int) -> None:
-    """Print the stage's warning events after ``since`` (an unlock without homing)."""
-    events = getattr(bench.stage, "events", None)
-    if not isinstance(events, list):
-        return
-    for info in events[since:]:
-        if isinstance(info, dict) and info.get("event") == "warning":
-            _err(f"warning: {info.get('message', '')}")
-
-
-def _event_count(bench: Bench) -> int:
-    events = getattr(bench.stage, "events", None)
-    return len(events) if isinstance(events, list) else 0
+def _warn(info: dict[str, Any]) -> None:
+    """The stage's ``warning`` events (an unlock without homing) go to stderr."""
+    if info.get("event") == "warning":
+        _err(f"warning: {info.get('message', '')}")
 
 
 def _parse_target(text: str) -> tuple[float, float, float]:
@@ -178,12 +171,12 @@ def move_cmd(
             _err(f"error: {bench_file}: stage: the bench has no stage to move")
             raise typer.Exit(2)
         bench.stage.check_target(target)  # refused before anything is sent
-        seen = _event_count(bench)
+        previous = bench.stage.set_event_sink(_warn)
         try:
             bench.stage.connect()
             bench.stage.move_to(target)
         finally:
-            _stage_warnings(bench, seen)
+            bench.stage.set_event_sink(previous)
         if not as_json:
             _err("at target ({:.4f}, {:.4f}, {:.4f}) mm".format(*target))
         _finish(bench, as_json, moved=True)
@@ -198,6 +191,12 @@ def home_cmd(bench_file: BenchArg, as_json: JsonOpt = False, wire_log: WireLogOp
     def action(bench: Bench) -> None:
         if bench.stage is None:
             _err(f"error: {bench_file}: stage: the bench has no stage to home")
+            raise typer.Exit(2)
+        if not bench.stage.can_home:
+            _err(
+                f"error: {bench_file}: stage: its controller "
+                f"({bench.stage.controller_name}) has no homing cycle orthod can run"
+            )
             raise typer.Exit(2)
         bench.stage.home()
         if not as_json:
