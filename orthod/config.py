@@ -309,6 +309,13 @@ class Trajectory(_Strict):
         return tuple(c / norm for c in self.direction)  # type: ignore[return-value]
 
 
+#: until: decided — rounds by default, at most, and the fewest points of a trajectory in
+#: one round (its first look's line must fit with a noise estimate worth the name)
+DEFAULT_LOOKS = 4
+MAX_LOOKS = 10
+MIN_POINTS_PER_ROUND = 5
+
+
 class AcquisitionConfig(_Strict):
     settle_s: float = Field(0.2, ge=0, le=3600.0)
     samples_per_point: int = Field(8, ge=1, le=10000)
@@ -322,6 +329,40 @@ class AcquisitionConfig(_Strict):
         description="2: after each trajectory's last point, go back over its points in "
         "reverse order (ISO 230-2 bidirectional); those rows carry pass 1",
     )
+    # None (not "complete"/4) as the defaults, so that a campaign that does not use them
+    # writes neither into its run's campaign.yaml: runs made before they existed resume
+    until: Literal["complete", "decided"] | None = Field(
+        None,
+        description="complete (default): every planned point; decided: acquire in `looks` "
+        "rounds, each over the whole of every trajectory, analyse after each and stop once "
+        "every pair's verdict is final (a group-sequential rule, docs/estimator.md)",
+    )
+    looks: int | None = Field(
+        None,
+        ge=2,
+        le=MAX_LOOKS,
+        description=f"until: decided — the number of rounds (analyses) the plan is split "
+        f"into (default {DEFAULT_LOOKS})",
+    )
+
+    @property
+    def decided(self) -> bool:
+        """Whether the campaign stops when decided (``until: decided``)."""
+        return self.until == "decided"
+
+    @property
+    def looks_planned(self) -> int:
+        """K: the rounds of an until: decided campaign (``looks``, default 4)."""
+        return self.looks if self.looks is not None else DEFAULT_LOOKS
+
+    @model_validator(mode="after")
+    def _looks_need_decided(self) -> AcquisitionConfig:
+        if self.looks is not None and self.until != "decided":
+            raise ValueError(
+                "looks: only with until: decided (the rounds a campaign that stops when "
+                "decided is split into); add until: decided or remove looks"
+            )
+        return self
 
 
 class OutputConfig(_Strict):
@@ -363,6 +404,16 @@ class CampaignConfig(_Strict):
             raise ValueError(
                 f"{total} points in all: more than the limit of {MAX_TOTAL_POINTS} per campaign"
             )
+        if self.acquisition.decided:
+            k = self.acquisition.looks_planned
+            for i, t in enumerate(self.trajectories):
+                if t.n_points // k < MIN_POINTS_PER_ROUND:
+                    raise ValueError(
+                        f"trajectories[{i}] ({t.name!r}) has {t.n_points} points: in "
+                        f"acquisition.looks: {k} rounds that leaves {t.n_points // k} in a "
+                        f"round, fewer than {MIN_POINTS_PER_ROUND} (the first look must fit "
+                        f"its line); use at least {MIN_POINTS_PER_ROUND * k} points or fewer looks"
+                    )
         names = [t.name for t in self.trajectories]
         dupes = sorted({n for n in names if names.count(n) > 1})
         if dupes:
