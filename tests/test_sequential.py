@@ -271,3 +271,10 @@ def test_the_daemon_says_a_decided_run_may_end_early_and_counts_the_planned_maxi
     assert rec(False) == {"done": 5, "total": 60}  # the SPEC §8 shape, unchanged
     app_js = (Path(__file__).resolve().parents[1] / "orthod/daemon/static/app.js").read_text()
     assert "the run may end early" in app_js and "may_end_early" in app_js
+
+
+def test_check_gives_the_planned_maximum_of_a_decided_campaign(workdir: Path, cli) -> None:
+    path = _campaign(workdir, "chk", until="decided", looks=4)
+    code, out, _ = cli("check", str(path))
+    assert code == 0
+    assert "until decided: 4 rounds, each over every trajectory; at most 60 points" in out

@@ -342,7 +342,16 @@ def check(campaign: Annotated[Path, typer.Argument(help="campaign YAML file")]) 
             back = f" from {_fmt(t.reversal.target)}" if t.reversal else ""
             typer.echo(f"  {t.name}: and back over them in reverse order{back}")
     d = int(plan.duration_s)
-    typer.echo(f"  {plan.total_points} points, about {d // 3600}:{d % 3600 // 60:02d}:{d % 60:02d}")
+    hms = f"{d // 3600}:{d % 3600 // 60:02d}:{d % 60:02d}"
+    acq = loaded.campaign.acquisition
+    if acq.decided:
+        typer.echo(
+            f"  until decided: {acq.looks_planned} rounds, each over every trajectory; at most "
+            f"{plan.total_points} points, about {hms} at most (the run ends once every pair "
+            "is decided)"
+        )
+    else:
+        typer.echo(f"  {plan.total_points} points, about {hms}")
     for note in plan.notes:
         typer.echo(f"  note: {note}")
     for warning in plan.warnings:
