@@ -302,8 +302,9 @@ def certificate_html(run: RunData, partial: list[str] | None) -> str:
             parts.append(
                 decision_html(results, run_dir=str(run.run_dir), bench_file=meta_bench.get("file"))
             )
-        if results.get("decision") is not None:
-            parts.append("<h2>Looks</h2>" + looks_html(results, run.events))
+        looks = looks_html(results, run.events)
+        if looks:
+            parts.append("<h2>Looks</h2>" + looks)
         parts.append("<h2>Straightness</h2>" + straightness_html(results))
     parts.append("<h2>Traceability</h2>" + traceability_html(run))
     parts.append(

@@ -108,9 +108,9 @@ def decision_line(results: dict[str, Any]) -> str | None:
 def looks_html(results: dict[str, Any], events: list[dict[str, Any]]) -> str:
     """The looks of a sequential run: each look's points, boundary and pair verdicts."""
     dec = results.get("decision")
-    if not isinstance(dec, dict):
-        return ""
     looks = [ev for ev in events if ev.get("event") == "look"]
+    if not isinstance(dec, dict) and not looks:
+        return ""
     pairs = list(results.get("angles") or {})
     head = ["look", "points", "k", *[f"{e(p)}: dev ± k·u / °, verdict" for p in pairs]]
     rows = []
@@ -127,14 +127,15 @@ def looks_html(results: dict[str, Any], events: list[dict[str, Any]]) -> str:
                 f"{verdict_cell(rec.get('verdict'))}{e(mark)}"
             )
         rows.append(cells)
-    line = decision_line(results) or ""
+    line = decision_line(results) or "the run did not end: the looks taken so far"
+    rule = dec.get("rule", "") if isinstance(dec, dict) else "see docs/estimator.md"
     return (
         table(head, rows, "looks")
         + f'<p class="small">{e(line)}. Each look analyses every point acquired so far; '
         "a pair's verdict uses that look's k (wider at the early looks, so that looking "
         "several times gives no more wrong verdicts than one look at the end with k = 2); a "
         "pair decided at a look is final; the angles above are from all the points. "
-        f"Rule: {e(dec.get('rule', ''))}</p>"
+        f"Rule: {e(rule)}</p>"
     )
 
 
