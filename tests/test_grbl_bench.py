@@ -461,6 +461,16 @@ def test_daemon_recovers_from_alarm_1_in_the_same_process(tmp_path) -> None:
             wire.set_faults(WireFaults())
             code, doc = client.post("/v1/stage/move", {"to_mm": [25, 25, 25], "frame": "stage"})
             assert code == 200, doc
+            # ALARM:2: the board's soft-limit box shrinks behind the daemon's back
+            # (its $$ was read at connect); GRBL then discards a reset for 500 ms
+            saved = dict(wire.grbl.values)
+            wire.grbl.values.update({20: 1.0, 130: 0.001, 131: 0.001, 132: 0.001})
+            code, doc = client.post("/v1/stage/move", {"to_mm": [25, 25, 24], "frame": "stage"})
+            assert code != 200 and "ALARM:2" in str(doc)
+            wire.grbl.values.update(saved)
+            code, doc = client.post("/v1/stage/move", {"to_mm": [25, 25, 24], "frame": "stage"})
+            assert code == 200, doc
+            assert wire.grbl.discarded_resets == 0
     events = events_of(tmp_path / "runs" / second["id"])
     (recovered,) = [e for e in events if e["event"] == "stage_recovered"]
     assert (recovered["alarm"], recovered["action"]) == (1, "$H")

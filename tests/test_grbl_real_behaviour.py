@@ -459,3 +459,27 @@ def test_homing_that_does_not_finish_in_time_is_stopped_by_a_reset() -> None:
     with pytest.raises(DeviceTimeout, match=r"homing was stopped \(soft reset\)"):
         stage.connect()
     fake.assert_done()
+
+
+# -- a run ------------------------------------------------------------------------------
+def test_an_alarm_mid_run_is_not_retried_and_the_stop_does_not_fail(tmp_path) -> None:
+    from test_grbl_bench import _small_campaign, events_of, run_dir, sim_of, write_bench
+
+    from orthod.campaign.bench_access import open_bench
+    from orthod.campaign.runner import execute
+    from orthod.config import load_bench
+    from sim_backends.wire.faults import GrblFaults, WireFaults
+
+    with WireBench(sim_of()) as wire:
+        bench_file = write_bench(tmp_path, wire)
+        wire.set_faults(WireFaults(grbl=GrblFaults(alarm_at_move=8, alarm_code=1)))
+        with open_bench(load_bench(bench_file)) as bench:
+            result = execute(_small_campaign(tmp_path, bench_file, "alarm"), bench=bench)
+        assert result.status == "failed" and "ALARM:1" in result.reason
+        moves = wire.grbl.moves
+    events = events_of(run_dir(tmp_path, "alarm"))
+    faults = [e for e in events if e["event"] == "fault"]
+    assert len(faults) == 1 and faults[0]["retrying"] is False  # one try: no retry of an alarm
+    assert moves == 8  # nothing was sent after the alarm's move
+    assert not [e for e in events if e["event"] == "stop_failed"]
+    assert wire.grbl.discarded_resets == 0  # any reset waited for [MSG:Reset to continue]
