@@ -278,3 +278,23 @@ def test_check_gives_the_planned_maximum_of_a_decided_campaign(workdir: Path, cl
     code, out, _ = cli("check", str(path))
     assert code == 0
     assert "until decided: 4 rounds, each over every trajectory; at most 60 points" in out
+
+
+def test_a_run_left_undecided_by_its_u_carries_the_planners_answer_from_it(workdir: Path) -> None:
+    from orthod.cli.main import format_summary
+
+    out = execute(load_campaign(_campaign(workdir, "pilot")))  # the demo's noise: U ≈ T
+    res = json.loads((out.run_dir / "results.json").read_text())
+    undecided = [p for p, a in res["angles"].items() if a["verdict"] == "undecided"]
+    assert undecided, "the demo's U leaves pairs undecided"
+    ans = res["to_decide"]
+    assert ans["pairs"] == undecided and ans["from"] == out.run_dir.name
+    assert "error" not in ans, ans
+    assert ans["reachable"] is True and ans["duration_s"] > 0
+    for pair in undecided:
+        assert ans["U_deg"][pair] <= res["threshold_deg"] / ans["tur"] * 1.0001
+    text = format_summary(res, run_dir=out.run_dir, bench_file=Path("bench-sim.yaml"))
+    line = next(t for t in text.splitlines() if t.startswith("the planner's answer"))
+    assert f"orthod plan bench-sim.yaml --from {out.run_dir}" in line
+    if len(undecided) < 3:
+        assert f"--pairs {','.join(undecided)}" in line

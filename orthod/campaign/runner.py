@@ -502,6 +502,10 @@ def execute(
                 results["compensation_applied"] = compensation_applied(compensation)
             results["meta"] = _run_meta(resolved, loaded, store)
             store.write_results(results)
+            answer = planner_answer(results, loaded, store.path, bench)
+            if answer is not None:
+                results["to_decide"] = answer
+                store.write_results(results)
         store.event("stop", status=status, reason=reason)
         return RunOutcome(status, store.path, results, reason)
     except StorageError as exc:
@@ -516,6 +520,67 @@ def execute(
             bench.close()
         if bench_lock is not None:
             bench_lock.release()
+
+
+#: the planner's TUR option's largest value (orthod plan --tur)
+MAX_PLANNER_TUR = 100.0
+
+
+def planner_answer(
+    results: dict[str, Any], loaded: LoadedCampaign, run_dir: Path, bench: Bench
+) -> dict[str, Any] | None:
+    """results.json's ``to_decide``: the planner's campaign, from this run's own noise,
+    drift and time per point (``orthod plan BENCH --from RUN_DIR``), that would decide
+    the pairs U left undecided; None when every pair is decided (or none can be).
+
+    Never raises: the run's data and results are on disk already; a plan that
+    cannot be made is recorded as ``error`` and the command is still given.
+    """
+    from orthod.report.decision import undecided_by_u
+
+    needed = undecided_by_u(results)
+    if not needed:
+        return None
+    tur = min(MAX_PLANNER_TUR, max(needed.values()))
+    answer: dict[str, Any] = {"pairs": list(needed), "tur": tur, "from": run_dir.name}
+    try:
+        from orthod.campaign.planner import (
+            inputs_from_run,
+            inputs_of_bench,
+            plan_campaign,
+            summary,
+        )
+        from orthod.campaign.stage_limits import limits_of_stage
+
+        limits = None
+        if loaded.bench.sim is None and bench.stage is not None:
+            limits = limits_of_stage(bench.stage)
+        ref = str(loaded.bench_path) if loaded.bench_path is not None else loaded.bench
+        inputs = inputs_from_run(inputs_of_bench(loaded.bench, ref, limits=limits), run_dir)
+        max_time_min = 120.0
+        doc = summary(
+            plan_campaign(
+                inputs,
+                threshold_deg=float(results["threshold_deg"]),
+                tur=tur,
+                pairs=list(needed),
+                max_time_min=max_time_min,
+            )
+        )
+    except Exception as exc:  # the planner's refusal is advice lost, not a failed run
+        answer["error"] = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        return answer
+    answer.update(
+        {
+            "reachable": doc["reachable"],
+            "U_deg": {p: v["U_deg"] for p, v in doc["pairs"].items()},
+            "duration_s": doc["duration_s"],
+            "passes": doc["passes"],
+            "limiting": doc["limiting"],
+            "max_time_min": max_time_min,
+        }
+    )
+    return answer
 
 
 def build_report_safely(run_dir: Path) -> str:

@@ -34,11 +34,60 @@ def _verdict_u(a: dict[str, Any]) -> float:
     return float(a["U_deg"])
 
 
-def plan_command(bench_file: str | None, run_dir: str, tur_needed: float) -> str:
-    """The planner's command line that designs, from this run, the campaign that decides."""
+def plan_command(
+    bench_file: str | None, run_dir: str, tur_needed: float, pairs: list[str] | None = None
+) -> str:
+    """The planner's command line that designs, from this run, the campaign that decides
+    (``pairs``: the pairs to decide, when not all three)."""
     bench = bench_file or "BENCH.yaml"
     extra = f" --tur {tur_needed:.1f}" if tur_needed > TUR_GOAL else ""
+    if pairs is not None and sorted(pairs) != ["xy", "xz", "yz"]:
+        extra += f" --pairs {','.join(pairs)}"
     return f"orthod plan {bench} --from {run_dir}{extra}"
+
+
+def undecided_by_u(results: dict[str, Any]) -> dict[str, float]:
+    """Pairs undecided because U straddles T, each with the TUR that would decide it
+    (T/|T − |dev||, at least 4); a pair at the threshold itself, or undecided for
+    another reason, is not listed."""
+    thr = float(results["threshold_deg"])
+    out = {}
+    for pair, a in (results.get("angles") or {}).items():
+        if a.get("verdict") != "undecided":
+            continue
+        dev = abs(float(a["deviation_deg"]))
+        big_u = _verdict_u(a)
+        gap = abs(thr - dev)
+        if dev + big_u <= thr or dev - big_u > thr or gap < 1e-3 * thr:
+            continue
+        out[pair] = max(TUR_GOAL, thr / gap)
+    return out
+
+
+def planner_answer_text(results: dict[str, Any], command: str) -> str | None:
+    """The planner's answer from this run (results.json ``to_decide``), in words."""
+    ans = results.get("to_decide")
+    if not isinstance(ans, dict):
+        return None
+    if ans.get("error"):
+        return f"the planner could not plan from this run ({ans['error']}); try: {command}"
+    worst = max((float(v) for v in (ans.get("U_deg") or {}).values()), default=float("nan"))
+    minutes = float(ans.get("duration_s", float("nan"))) / 60.0
+    what = (
+        f"{ans.get('passes', 1)}-pass campaign reaching U = {worst:.4f}° "
+        f"(TUR {float(results['threshold_deg']) / worst:.1f}) on {', '.join(ans['pairs'])} "
+        f"in about {minutes:.1f} min"
+    )
+    if ans.get("reachable"):
+        return (
+            f"the planner's answer from this run: a {what}; write it with: "
+            f"{command} -o CAMPAIGN.yaml"
+        )
+    return (
+        "the planner's answer from this run: out of reach within "
+        f"{float(ans.get('max_time_min', 120)):g} min; the best is a {what}; "
+        f"{ans.get('limiting', '')}; see: {command}"
+    )
 
 
 def undecided_advice(results: dict[str, Any], *, run_dir: str, bench_file: str | None) -> list[str]:
@@ -74,6 +123,14 @@ def undecided_advice(results: dict[str, Any], *, run_dir: str, bench_file: str |
             f"deviation is {gap:.4f}° from T); a campaign reaching U < {gap:.4f}° "
             f"(TUR ≥ {needed:.1f}) would decide it: " + plan_command(bench_file, run_dir, needed)
         )
+    needed_all = undecided_by_u(results)
+    if needed_all:
+        text = planner_answer_text(
+            results,
+            plan_command(bench_file, run_dir, max(needed_all.values()), list(needed_all)),
+        )
+        if text is not None:
+            out.append(text)
     return out
 
 
