@@ -110,6 +110,12 @@ STAGE_EVENTS: Mapping[str, str] = {
     "stage_recovered": "the stage accepts moves again after an alarm; fields alarm, action, "
     "position_lost (bool), message",
     "stage_stopped": "a stop completed; fields held (bool: decelerated, position kept), state",
+    "stop_failed": "the stop after a failed move failed too; fields error, after (the "
+    "move's error)",
+    "limit_switch_pressed": "after an alarm a limit switch is still pressed and the stage "
+    "was left locked (no unlock into a re-alarm); fields pins, alarm, message",
+    "warning": "what the operator should know though nothing failed (an unlock without "
+    "homing); fields reason, message",
 }
 
 
