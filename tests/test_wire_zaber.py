@@ -194,27 +194,27 @@ def test_no_reference_position_is_refused_until_homed() -> None:
 
 
 def test_stop_decelerates_at_accel_and_estop_stands_at_once() -> None:
-    with emulator(time_scale=1.0) as e:  # 10 mm/s, ~98 mm/s²: a stop takes ~0.1 s, ~0.5 mm
-        with socket.create_connection((e.host, e.port), timeout=2.0) as s:
+    # 10 mm/s, ~98 mm/s²: a stop takes ~0.1 s, ~0.5 mm
+    with emulator(time_scale=1.0) as e, socket.create_connection((e.host, e.port), 2.0) as s:
 
-            def ask(line: bytes) -> str:
-                s.sendall(line)
-                buf = b""
-                while not buf.endswith(b"\r\n"):
-                    buf += s.recv(4096)
-                return buf.decode().strip()
+        def ask(line: bytes) -> str:
+            s.sendall(line)
+            buf = b""
+            while not buf.endswith(b"\r\n"):
+                buf += s.recv(4096)
+            return buf.decode().strip()
 
-            assert ask(b"/1 1 1 move abs 40000\n") == "@01 1 1 OK BUSY -- 0"
-            assert ask(b"/2 1 2 move rel 40000\n") == "@02 1 2 OK BUSY -- 0"
-            time.sleep(0.3)  # both at full speed
-            stopped = ask(b"/1 1 3 stop\n")
-            estopped = ask(b"/2 1 4 estop\n")
-            assert stopped.startswith("@01 1 3 OK BUSY NI")  # still decelerating
-            assert estopped.startswith("@02 1 4 OK IDLE NI")  # standing at once
-            x_at_stop = int(ask(b"/1 1 5 get pos\n").split()[-1])
-            y_at_estop = int(ask(b"/2 1 6 get pos\n").split()[-1])
-            time.sleep(0.3)
-            x_final = int(ask(b"/1 1 7 get pos\n").split()[-1])
-            assert ask(b"/2 1 8 get pos\n").split()[-1] == str(y_at_estop)
-            assert x_final - x_at_stop > 100  # it went on, decelerating
-            assert ask(b"/1 1 9 get pos\n").split()[4] == "IDLE"
+        assert ask(b"/1 1 1 move abs 40000\n") == "@01 1 1 OK BUSY -- 0"
+        assert ask(b"/2 1 2 move rel 40000\n") == "@02 1 2 OK BUSY -- 0"
+        time.sleep(0.3)  # both at full speed
+        stopped = ask(b"/1 1 3 stop\n")
+        estopped = ask(b"/2 1 4 estop\n")
+        assert stopped.startswith("@01 1 3 OK BUSY NI")  # still decelerating
+        assert estopped.startswith("@02 1 4 OK IDLE NI")  # standing at once
+        x_at_stop = int(ask(b"/1 1 5 get pos\n").split()[-1])
+        y_at_estop = int(ask(b"/2 1 6 get pos\n").split()[-1])
+        time.sleep(0.3)
+        x_final = int(ask(b"/1 1 7 get pos\n").split()[-1])
+        assert ask(b"/2 1 8 get pos\n").split()[-1] == str(y_at_estop)
+        assert x_final - x_at_stop > 100  # it went on, decelerating
+        assert ask(b"/1 1 9 get pos\n").split()[4] == "IDLE"
