@@ -319,7 +319,7 @@ def test_a_stall_mid_move_ends_the_wait_at_once_naming_the_axis_and_stops_the_ot
     assert events[1]["positions_mm"] == pytest.approx({"x": 8.1, "y": 7.512, "z": 8.05})
 
 
-def test_the_next_connect_clears_the_latched_fault_and_says_so() -> None:
+def test_the_next_connect_clears_the_latched_fault_says_so_and_homes() -> None:
     script = Script().connected()
     for a in "xyz":
         script.ask(a, "get pos", "0")
@@ -334,7 +334,13 @@ def test_the_next_connect_clears_the_latched_fault_and_says_so() -> None:
     script.ask("x", "warnings clear", "01 FS", warning="FS")
     for a in "yz":
         script.ask(a, "get pos", "0").ask(a, "warnings", "00")
-    script.ask("x", "get pos", "500").ask("y", "get pos", "0").ask("z", "get pos", "0")
+    # the stall lost the position: connect homes every axis before the move
+    for a in "xyz":
+        script.ask(a, "home", status="BUSY")
+    for a in "xyz":
+        script.ask(a, "get pos", "0")
+    for a in "xyz":
+        script.ask(a, "get pos", "0")
     script.ask("x", "move abs 1000")
     script.ask("x", "get pos", "1000").ask("y", "get pos", "0").ask("z", "get pos", "0")
     events: list[dict] = []
@@ -343,8 +349,15 @@ def test_the_next_connect_clears_the_latched_fault_and_says_so() -> None:
         stage.move_to((1.0, 0.0, 0.0))
     stage.move_to((1.0, 0.0, 0.0))
     fake.assert_done()
+    assert [e["event"] for e in events] == [
+        "position_lost",
+        "stage_stopped",
+        "stage_recovered",
+        "stage_recovery",
+        "homed",
+    ]
     recovered = [e for e in events if e["event"] == "stage_recovered"]
-    assert recovered and recovered[0]["cleared"] == {"x": ["FS"]}
+    assert recovered[0]["cleared"] == {"x": ["FS"]} and recovered[0]["position_lost"]
     assert "FS (stalled and stopped)" in recovered[0]["message"]
 
 

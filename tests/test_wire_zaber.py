@@ -175,9 +175,11 @@ def test_a_stall_mid_move_is_a_fault_naming_the_axis_and_the_next_connect_clears
         assert not e.busy()
         assert 5000 < e.positions_usteps()[1] < 15000  # halfway, where it stalled
         assert [ev["event"] for ev in events] == ["position_lost", "stage_stopped"]
-        stage.move_to((20.0, 20.0, 20.0))  # recovers: warnings clear, then the move
+        stage.move_to((20.0, 20.0, 20.0))  # recovers: warnings clear, home, then the move
         assert e.positions_usteps() == [20000, 20000, 20000]
-        assert events[2]["event"] == "stage_recovered" and events[2]["cleared"]["y"] == ["FS"]
+        assert [ev["event"] for ev in events[2:]] == ["stage_recovered", "stage_recovery", "homed"]
+        assert events[2]["cleared"]["y"] == ["FS"]
+        assert sum(r.endswith(" home") for r in e.received) == 3
 
 
 def test_no_reference_position_is_refused_until_homed() -> None:

@@ -293,7 +293,9 @@ class ZaberStage(ZaberSession, Stage):
     def connect(self) -> None:
         """Bring every axis to accept moves: read settings, check and clear warnings, home if asked.
 
-        Refuses (nothing moved) an axis that is busy (another program's move),
+        Homes every axis when ``home_on_start`` (once per connection) or when
+        the position was lost (a stall, an unexpected limit, an ``estop``,
+        :meth:`mark_position_lost`). Refuses (nothing moved) an axis that is busy (another program's move),
         one whose driver is off, and one without a reference position unless
         ``home_on_start``.
         """
@@ -347,7 +349,12 @@ class ZaberStage(ZaberSession, Stage):
                 f"{self._where(needs_home[0])} has no reference position (WR/WH, not homed): home the "
                 "stage first (orthod devices home BENCH, or stage.home_on_start: true)",
             )
-        if self.home_on_start and not self._homed:
+        if self._position_lost:
+            # a stall, an unexpected limit or an estop: the counter may be off by
+            # what slipped; homing re-establishes it (every Zaber axis can home)
+            self._event("stage_recovery", action="home", reason="position lost")
+            self._home_all()
+        elif self.home_on_start and not self._homed:
             self._home_all()
         self._ready = True
 
