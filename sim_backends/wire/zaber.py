@@ -22,14 +22,15 @@ driver. What a client sees, and where it comes from:
 - **Rejections** ("Reply Data", rejection reasons): an unknown command or
   setting is ``BADCOMMAND``; a target beyond ``limit.min``/``limit.max`` or
   a malformed number ``BADDATA``; an axis the device lacks ``BADAXIS``; a
-  setting write to axis 0 of a multi-axis device ``DEVICEONLY``'s converse
-  is not modelled (settings are per axis here).
+  message id above 99 ``BADMESSAGEID``; a write of ``pos`` while moving
+  ``BUSY``. Settings are per axis here (axis 0 reads or writes every axis).
 - **Commands** ("Command Reference"): ``get``/``set`` of ``pos``,
   ``limit.min``, ``limit.max``, ``maxspeed``, ``accel``, ``resolution``,
   ``comm.checksum``; ``move abs N``, ``move rel N`` (to the nearest whole
-  microstep within the limits), ``home`` (to the home position at
-  ``maxspeed``, the reference position then established: ``WR``/``WH``
-  cleared), ``stop`` (decelerate at ``accel``, keep the position; ``NI`` on
+  microstep within the limits), ``home`` (the axis runs to its home
+  sensor and the reference position is established: ``WR``/``WH`` cleared;
+  here the sensor is at the model's ``sim.stage.home_mm``, reached at
+  ``maxspeed``), ``stop`` (decelerate at ``accel``, keep the position; ``NI`` on
   the interrupted axis), ``estop`` (stop at once, no deceleration; ``NI``),
   ``warnings`` (``NN FL FL…``) and ``warnings clear`` (the same, then the
   clearable flags cleared: every one but ``WR``/``WH``, which only homing
