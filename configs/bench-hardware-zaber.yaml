@@ -115,11 +115,11 @@ stage:
                           # at their own maxspeed (orthod never writes device
                           # settings: set maxspeed with Zaber Launcher); a feed above
                           # an axis's maxspeed warns, naming both
-  travel_mm:              # optional: the box every target must lie in (refused
-    x: [0, 50]            # before anything is sent, exit 2 naming the axis and the
-    y: [0, 50]            # limit). Default: each axis's limit.min..limit.max as the
-    z: [0, 50]            # device reports it. A travel outside those limits is
-                          # refused when the stage connects, naming both
+  travel_mm:              # the box every target must lie in (refused before
+    x: [0, 50]            # anything is sent, exit 2 naming the axis and the limit);
+    y: [0, 50]            # it must lie inside each axis's limit.min..limit.max as
+    z: [0, 50]            # the device reports it (a travel outside them is refused
+                          # when the stage connects, and by `orthod check`, naming both)
   home_on_start: false    # true: `home` every axis when the stage first connects.
                           # false: an axis without a reference position (warning
                           # WR/WH, e.g. after power-up) is refused, naming it:

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Literal
 
 from drivers.base import StageLimits
 from drivers.grbl.settings import GrblSettings
+from drivers.zaber.settings import ZaberAxisSettings, accel_data, speed_data, zaber_limits
 
 if TYPE_CHECKING:  # the settings model imports this table, not the reverse
     from sim_backends.config import SimStageConfig
@@ -60,10 +61,34 @@ def _grbl_limits(stage: SimStageConfig) -> StageLimits:
     return grbl_settings(stage).limits(f"sim.stage.steps_per_mm {stage.steps_per_mm:g}")
 
 
+def zaber_axis_settings(stage: SimStageConfig) -> dict[str, ZaberAxisSettings]:
+    """What each Zaber axis driving this physical stage reports: its microstep = the
+    motor step, limit.min/max = the travel, maxspeed and accel = the top speed and
+    acceleration, in device units (whole numbers, as the emulator holds them)."""
+    step = 1.0 / stage.steps_per_mm
+    return {
+        a: ZaberAxisSettings(
+            microstep_mm=step,
+            limit_min=round(stage.travel_mm[a][0] / step),
+            limit_max=round(stage.travel_mm[a][1] / step),
+            maxspeed=speed_data(stage.max_rate_mm_min / 60.0, step),
+            accel=accel_data(stage.accel_mm_s2, step),
+        )
+        for a in ("x", "y", "z")
+    }
+
+
+def _zaber_limits(stage: SimStageConfig) -> StageLimits:
+    return zaber_limits(
+        zaber_axis_settings(stage), f"sim.stage.steps_per_mm {stage.steps_per_mm:g} (microsteps)"
+    )
+
+
 #: controller name -> what it reports for a physical stage. The zaber and
 #: klipper rows come with their wire emulators.
 SIM_CONTROLLERS: dict[str, SimController] = {
     "grbl": SimController(limits=_grbl_limits),
+    "zaber": SimController(limits=_zaber_limits),
 }
 
 

@@ -15,11 +15,20 @@ import pytest
 from fake_transport import FakeTransport
 
 from drivers.bus import Bus
-from drivers.errors import DeviceTimeout, FrameError, ProtocolError, StageError, TravelLimitError
+from drivers.errors import (
+    DeviceTimeout,
+    DriverAlarm,
+    FrameError,
+    MoveStopped,
+    NotReferencedAlarm,
+    ProtocolError,
+    StageError,
+    StallAlarm,
+    TravelLimitError,
+)
 from drivers.zaber import (
     ZaberAxis,
     ZaberAxisSettings,
-    ZaberFault,
     ZaberLimitError,
     ZaberRejected,
     ZaberStage,
@@ -308,10 +317,10 @@ def test_a_stall_mid_move_ends_the_wait_at_once_naming_the_axis_and_stops_the_ot
     events: list[dict] = []
     stage, fake = stage_of(script, on_event=events.append)
     with pytest.raises(
-        ZaberFault, match=r"axis y \(device 2 axis 1\): FS \(stalled and stopped\) at 7.512000 mm"
+        StallAlarm, match=r"axis y \(device 2 axis 1\): FS \(stalled and stopped\) at 7.512000 mm"
     ) as exc:
         stage.move_to((30.0, 30.0, 30.0))
-    assert exc.value.axis == "y" and exc.value.flag == "FS" and exc.value.exit_code == 1
+    assert exc.value.axis == "y" and exc.value.code == "FS" and exc.value.exit_code == 1
     fake.assert_done()
     assert b"estop" not in bytes(fake.written)
     kinds = [e["event"] for e in events]
@@ -345,7 +354,7 @@ def test_the_next_connect_clears_the_latched_fault_says_so_and_homes() -> None:
     script.ask("x", "get pos", "1000").ask("y", "get pos", "0").ask("z", "get pos", "0")
     events: list[dict] = []
     stage, fake = stage_of(script, on_event=events.append)
-    with pytest.raises(ZaberFault):
+    with pytest.raises(StallAlarm):
         stage.move_to((1.0, 0.0, 0.0))
     stage.move_to((1.0, 0.0, 0.0))
     fake.assert_done()
@@ -367,8 +376,11 @@ def test_no_reference_position_is_refused_naming_the_axis_unless_home_on_start()
     for a in "yz":
         script.ask(a, "get pos", "0").ask(a, "warnings", "00")
     stage, fake = stage_of(script)
-    with pytest.raises(StageError, match=r"axis x \(device 1 axis 1\) has no reference position"):
+    with pytest.raises(
+        NotReferencedAlarm, match=r"axis x \(device 1 axis 1\) has no reference"
+    ) as e:
         stage.connect()
+    assert e.value.axis == "x" and e.value.code == "WR"
     fake.assert_done()
 
     script = Script().settings()
@@ -390,7 +402,7 @@ def test_a_driver_that_is_off_is_refused_and_never_enabled_behind_the_operator()
     script = Script().settings()
     script.ask("x", "get pos", "0", warning="FD").ask("x", "warnings", "01 FD", warning="FD")
     stage, fake = stage_of(script)
-    with pytest.raises(StageError, match=r"axis x .*FD \(driver disabled\): enable the driver"):
+    with pytest.raises(DriverAlarm, match=r"axis x .*FD \(driver disabled\): enable the driver"):
         stage.connect()
     fake.assert_done()
     assert b"driver enable" not in bytes(fake.written)
@@ -442,13 +454,15 @@ def test_stop_is_stop_on_every_axis_and_keeps_the_position() -> None:
         original(seconds)
 
     stage.clock.sleep = sleep_and_stop  # type: ignore[method-assign]
-    with pytest.raises(StageError, match=r"stopped .'stop': decelerated, position kept"):
+    with pytest.raises(MoveStopped, match=r"stopped .'stop': decelerated, position kept"):
         stage.move_to((40.0, 0.0, 0.0))
     fake.assert_done()
     assert b"estop" not in bytes(fake.written)
     assert events[-1] == {
         "event": "stage_stopped",
         "device": "stage",
+        "held": True,
+        "state": "IDLE",
         "positions_mm": pytest.approx({"x": 1.5, "y": 0.0, "z": 0.0}),
         "estop": [],
     }

@@ -15,8 +15,8 @@ from collections.abc import Iterator
 import pytest
 
 from drivers.bus import Bus
-from drivers.errors import StageError, TravelLimitError
-from drivers.zaber import ZaberAxis, ZaberFault, ZaberLimitError, ZaberStage, lrc
+from drivers.errors import StageError, StallAlarm, TravelLimitError
+from drivers.zaber import ZaberAxis, ZaberLimitError, ZaberStage, lrc
 from sim_backends.bench import BenchModel
 from sim_backends.config import SimConfig
 from sim_backends.wire.bench import ScaledWallClock
@@ -168,10 +168,10 @@ def test_a_stall_mid_move_is_a_fault_naming_the_axis_and_the_next_connect_clears
         events: list[dict] = []
         stage.on_event = events.append
         with pytest.raises(
-            ZaberFault, match=r"axis y \(device 2 axis 1\): FS \(stalled and stopped\)"
+            StallAlarm, match=r"axis y \(device 2 axis 1\): FS \(stalled and stopped\)"
         ) as exc:
             stage.move_to((20.0, 20.0, 20.0))
-        assert exc.value.axis == "y" and exc.value.flag == "FS"
+        assert exc.value.axis == "y" and exc.value.code == "FS"
         assert not e.busy()
         assert 5000 < e.positions_usteps()[1] < 15000  # halfway, where it stalled
         assert [ev["event"] for ev in events] == ["position_lost", "stage_stopped"]

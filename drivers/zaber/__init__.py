@@ -14,7 +14,9 @@ each one job, all following Zaber's ASCII protocol manual
   (:class:`ZaberSession`), rejections as typed errors.
 - :mod:`drivers.zaber.stage`: the stage (:class:`ZaberStage`): connect,
   home, move, stop (``stop``; ``estop`` only as the last resort).
-- :mod:`drivers.zaber.config`: the bench-file settings (:class:`ZaberConfig`).
+- :mod:`drivers.zaber.config`: the bench-file settings (``ZaberConfig``,
+  registered in :mod:`drivers.registry`; not imported here, so that loading
+  a bench file stays light).
 """
 
 from drivers.zaber.protocol import (
@@ -28,14 +30,14 @@ from drivers.zaber.protocol import (
 )
 from drivers.zaber.session import ZaberRejected, ZaberSession
 from drivers.zaber.settings import ZaberAxisSettings, accel_data, speed_data
-from drivers.zaber.stage import ZaberAxis, ZaberFault, ZaberLimitError, ZaberStage
+from drivers.zaber.stage import FAULT_KINDS, ZaberAxis, ZaberLimitError, ZaberStage, fault_alarm
 
 __all__ = [
+    "FAULT_KINDS",
     "REJECTION_REASONS",
     "WARNING_FLAGS",
     "ZaberAxis",
     "ZaberAxisSettings",
-    "ZaberFault",
     "ZaberLimitError",
     "ZaberLine",
     "ZaberRejected",
@@ -43,6 +45,7 @@ __all__ = [
     "ZaberStage",
     "accel_data",
     "encode_command",
+    "fault_alarm",
     "lrc",
     "parse_line",
     "parse_warnings",

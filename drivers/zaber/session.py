@@ -22,7 +22,7 @@ from typing import Any
 
 from drivers.base import Clock
 from drivers.bus import Bus
-from drivers.errors import DeviceTimeout, StageError
+from drivers.errors import CommandRejected, DeviceTimeout
 from drivers.zaber.protocol import (
     MAX_MESSAGE_ID,
     TRANSIENT_REJECTIONS,
@@ -35,12 +35,13 @@ from drivers.zaber.protocol import (
 EventHook = Callable[[dict[str, Any]], None]
 
 
-class ZaberRejected(StageError):
-    """A device answered ``RJ``: the command was not carried out. ``reason`` as sent."""
+class ZaberRejected(CommandRejected):
+    """A device answered ``RJ``: the command was not carried out. ``rejection`` (and
+    ``code``) is the reason word as sent (``BADDATA``, ``PARKED``, …)."""
 
     def __init__(self, rejection: str, message: str, **kw: Any) -> None:
         self.rejection = rejection
-        super().__init__(message, transient=rejection in TRANSIENT_REJECTIONS, **kw)
+        super().__init__(rejection, message, transient=rejection in TRANSIENT_REJECTIONS, **kw)
 
 
 class ZaberSession:

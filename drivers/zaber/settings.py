@@ -27,7 +27,10 @@ full speed + 1 s.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+
+from drivers.base import AXES, AxisLimits, StageLimits
 
 #: device units of velocity per microstep/s (manual, "Physical Units")
 VELOCITY_UNITS = 1.6384
@@ -110,3 +113,29 @@ class ZaberAxisSettings:
         """Homing runs at most the whole travel, twice (to the sensor, then the offset), + 10 s."""
         span = abs(self.limit_max - self.limit_min) * self.microstep_mm
         return max(30.0, 2.0 * self.move_time_s(span) * 1.5 + 10.0)
+
+
+def zaber_limits(settings: Mapping[str, ZaberAxisSettings], source: str) -> StageLimits:
+    """Every axis's settings as the stage contract's neutral limits, in Zaber's words:
+    step = the microstep, rate = ``maxspeed``, acceleration = ``accel``, the box =
+    ``limit.min``..``limit.max`` (mm). ``source`` says where they were read."""
+    x, y, z = (
+        AxisLimits(
+            step_mm=s.microstep_mm,
+            max_rate_mm_min=s.speed_mm_s * 60.0,
+            accel_mm_s2=s.accel_mm_s2 if s.accel > 0 else None,
+            box_mm=s.limits_mm,
+        )
+        for s in (settings[a] for a in AXES)
+    )
+    return StageLimits(
+        x=x,
+        y=y,
+        z=z,
+        controller="Zaber",
+        source=source,
+        rate_settings=("maxspeed", "maxspeed", "maxspeed"),
+        box_name="the Zaber axes' limits",
+        box_note="(limit.min..limit.max of each device, × microstep_mm); a target beyond "
+        "them is refused before it is sent",
+    )

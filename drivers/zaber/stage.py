@@ -14,7 +14,8 @@ Following Zaber's ASCII protocol manual (https://www.zaber.com/protocol-manual?p
   (``FD``, ``FO``, ``FH``…) is refused naming the axis (it must be enabled
   at the device: the driver never overrides a hardware stop); a fault during
   a move (stall ``FS``, unexpected limit ``WL``, encoder ``FQ``…) ends it at
-  once with :class:`ZaberFault` naming the axis, the other axes stopped; the
+  once with the typed alarm of its kind (:data:`FAULT_KINDS`: a stall is a
+  :class:`~drivers.errors.StallAlarm`) naming the axis, the other axes stopped; the
   next connect clears the latched flags (``warnings clear``) and reports it.
   Notices (``NI`` interrupted, ``NC`` manual control) are cleared and noted.
 - **Moves** go to the nearest microstep of each axis (``move abs N``) and are
@@ -36,9 +37,29 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from drivers.base import AXES, TRAVEL_TOLERANCE_MM, Clock, Stage, Vec3, outside_travel
+from drivers.base import (
+    AXES,
+    TRAVEL_TOLERANCE_MM,
+    Clock,
+    EventSink,
+    Stage,
+    StageLimits,
+    Vec3,
+    outside_travel,
+)
 from drivers.bus import Bus
-from drivers.errors import DeviceError, DeviceTimeout, StageAlarm, StageError, TravelLimitError
+from drivers.errors import (
+    DeviceError,
+    DeviceTimeout,
+    DriverAlarm,
+    LimitAlarm,
+    MoveStopped,
+    NotReferencedAlarm,
+    StageAlarm,
+    StageError,
+    StallAlarm,
+    TravelLimitError,
+)
 from drivers.zaber.protocol import (
     DRIVER_OFF_FLAGS,
     MOVE_FAULT_FLAGS,
@@ -50,7 +71,7 @@ from drivers.zaber.protocol import (
     parse_warnings,
 )
 from drivers.zaber.session import EventHook, ZaberRejected, ZaberSession
-from drivers.zaber.settings import ZaberAxisSettings
+from drivers.zaber.settings import ZaberAxisSettings, zaber_limits
 
 if TYPE_CHECKING:
     from drivers.zaber.config import ZaberConfig
@@ -71,12 +92,37 @@ class ZaberAxis:
         return f"device {self.device} axis {self.axis}"
 
 
-class ZaberFault(StageAlarm):
-    """A Zaber axis raised a fault (its warning flag) and stopped; ``axis`` is the stage axis."""
+#: the contract's alarm kind of each fault flag, by its meaning (protocol.WARNING_FLAGS)
+FAULT_KINDS: dict[str, type[StageAlarm]] = {
+    "FS": StallAlarm,  # stalled and stopped
+    "FQ": StallAlarm,  # encoder error: the position is not known
+    "FI": StallAlarm,  # index error
+    "FA": StallAlarm,  # analog encoder sync error
+    "FT": StallAlarm,  # excessive twist
+    "FP": StallAlarm,  # interpolated path deviation
+    "WL": LimitAlarm,  # unexpected limit trigger
+    "FE": LimitAlarm,  # limit error
+    "FB": LimitAlarm,  # stream bounds error
+    "FD": DriverAlarm,
+    "FO": DriverAlarm,
+    "FH": DriverAlarm,
+    "FV": DriverAlarm,
+    "FC": DriverAlarm,
+    "FM": DriverAlarm,
+    "FZ": DriverAlarm,
+    "FN": DriverAlarm,
+    "FR": DriverAlarm,  # overdrive limit exceeded
+    "WR": NotReferencedAlarm,
+    "WH": NotReferencedAlarm,
+}
 
-    def __init__(self, axis: str, flag: str, message: str, **kw: Any) -> None:
-        self.flag = flag
-        super().__init__(0, message, axis=axis, **kw)
+
+def fault_alarm(
+    flag: str, message: str, *, axis: str, position_lost: bool, **kw: Any
+) -> StageAlarm:
+    """The typed alarm of a Zaber fault flag (``code`` is the flag, ``axis`` the stage axis)."""
+    kind = FAULT_KINDS.get(flag, StageAlarm)
+    return kind(flag, message, axis=axis, position_lost=position_lost, **kw)
 
 
 class ZaberLimitError(TravelLimitError):
@@ -101,7 +147,17 @@ class ZaberLimitError(TravelLimitError):
 
 
 class ZaberStage(ZaberSession, Stage):
-    """Three axes of Zaber devices; targets and positions in mm, machine coordinates."""
+    """Three axes of Zaber devices; targets and positions in mm, machine coordinates.
+
+    The :class:`~drivers.base.Stage` contract on Zaber: :meth:`limits` from
+    each axis's microstep, ``maxspeed``, ``accel`` and ``limit.min``/``limit.max``;
+    events through ``on_event`` (the sink :meth:`set_event_sink` sets); faults by
+    kind (:data:`FAULT_KINDS`); every stop is ``stop``, ``estop`` the last resort.
+    """
+
+    controller_name = "Zaber"
+    position_name = "Zaber pos × microstep_mm"
+    can_home = True
 
     def __init__(
         self,
@@ -138,7 +194,7 @@ class ZaberStage(ZaberSession, Stage):
         self._ready = False
         self._homed = False
         self._position_lost = False
-        self._latched: ZaberFault | None = None
+        self._latched: StageAlarm | None = None
         self._stop = threading.Event()
         self._stop_lock = threading.Lock()
         self._halted = True
@@ -201,6 +257,23 @@ class ZaberStage(ZaberSession, Stage):
     def axis_settings(self) -> dict[str, ZaberAxisSettings]:
         """Every axis's settings as the devices report them (read on first use)."""
         return self._attach()
+
+    def limits(self) -> StageLimits:
+        """The devices' settings in neutral terms, read from them (nothing moves)."""
+        return zaber_limits(
+            self._attach(),
+            "the connected Zaber devices' limit.min/limit.max, maxspeed and accel, "
+            "with the bench's microstep_mm",
+        )
+
+    def set_event_sink(self, sink: EventSink | None) -> EventSink | None:
+        """Events go to ``on_event`` (ZaberSession's hook); returns the previous one."""
+        previous = self.on_event
+        self.on_event = sink
+        return previous
+
+    def emit_event(self, kind: str, **fields: Any) -> None:
+        self._event(kind, **fields)
 
     def _check_travel_inside_limits(self, settings: Mapping[str, ZaberAxisSettings]) -> None:
         if self._travel_cfg is None:
@@ -265,19 +338,20 @@ class ZaberStage(ZaberSession, Stage):
             self._ready = False
             self._event("position_lost", reason=reason)
 
-    def _fault(self, a: str, line: ZaberLine, during: str) -> ZaberFault:
+    def _fault(self, a: str, line: ZaberLine, during: str) -> StageAlarm:
         flag = line.warning
         pos = (
             self.axes[a].microstep_mm * int(line.data) if line.data.lstrip("-").isdigit() else None
         )
         at = f" at {pos:.6f} mm" if pos is not None else ""
         lost = flag in POSITION_LOST_FLAGS
-        err = ZaberFault(
-            a,
+        err = fault_alarm(
             flag,
             f"{self._where(a)}: {describe_flag(flag)}{at} during {during}; the axis stopped"
             + ("; its position may be off: home it to re-establish it" if lost else "")
             + ". The next connect clears the warning",
+            axis=a,
+            position_lost=lost,
             device=self.name,
             bus=self.bus.name,
         )
@@ -316,10 +390,14 @@ class ZaberStage(ZaberSession, Stage):
             flags = self._warnings(a)
             off = [f for f in flags if f in DRIVER_OFF_FLAGS]
             if off:
-                raise self._error(
-                    StageError,
+                raise fault_alarm(
+                    off[0],
                     f"{self._where(a)}: {describe_flag(off[0])}: enable the driver at the "
                     "device ('driver enable' once the cause is cleared) and connect again",
+                    axis=a,
+                    position_lost=False,
+                    device=self.name,
+                    bus=self.bus.name,
                 )
             if any(f in NEEDS_HOME_FLAGS for f in flags):
                 needs_home.append(a)
@@ -343,10 +421,13 @@ class ZaberStage(ZaberSession, Stage):
             )
             self._latched = None
         if needs_home and not self.home_on_start:
-            raise self._error(
-                StageError,
-                f"{self._where(needs_home[0])} has no reference position (WR/WH, not homed): home the "
-                "stage first (orthod devices home BENCH, or stage.home_on_start: true)",
+            raise NotReferencedAlarm(
+                "WR",
+                f"{self._where(needs_home[0])} has no reference position (WR/WH, not homed): "
+                "home the stage first (orthod devices home BENCH, or stage.home_on_start: true)",
+                axis=needs_home[0],
+                device=self.name,
+                bus=self.bus.name,
             )
         if self._position_lost:
             # a stall, an unexpected limit or an estop: the counter may be off by
@@ -384,8 +465,13 @@ class ZaberStage(ZaberSession, Stage):
             flags = self._warnings(a)
             off = [f for f in flags if f in DRIVER_OFF_FLAGS]
             if off:
-                raise self._error(
-                    StageError, f"{self._where(a)}: {describe_flag(off[0])}: enable the driver"
+                raise fault_alarm(
+                    off[0],
+                    f"{self._where(a)}: {describe_flag(off[0])}: enable the driver",
+                    axis=a,
+                    position_lost=False,
+                    device=self.name,
+                    bus=self.bus.name,
                 )
             if any(f not in NEEDS_HOME_FLAGS for f in flags):
                 self._warnings(a, clear=True)
@@ -445,7 +531,7 @@ class ZaberStage(ZaberSession, Stage):
             if self._stop.is_set():
                 self._finish_stop()
                 raise self._error(
-                    StageError, f"{during} stopped ('stop': decelerated, position kept)"
+                    MoveStopped, f"{during} stopped ('stop': decelerated, position kept)"
                 )
             for a in sorted(pending):
                 line = self._ask(a, "get pos")
@@ -538,7 +624,13 @@ class ZaberStage(ZaberSession, Stage):
                     "position_lost",
                     reason=f"estop on {estopped}: still busy {bound:.1f} s after 'stop'",
                 )
-            self._event("stage_stopped", positions_mm=positions, estop=estopped)
+            self._event(
+                "stage_stopped",
+                held=not estopped,
+                state="estop" if estopped else "IDLE",
+                positions_mm=positions,
+                estop=estopped,
+            )
 
     def close(self) -> None:
         """Nothing to release: the bus owner closes the port."""

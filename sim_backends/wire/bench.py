@@ -42,6 +42,7 @@ from sim_backends.wire.dro import DroEmulator
 from sim_backends.wire.faults import WireFaults
 from sim_backends.wire.grbl import BoardSettings, GrblEmulator
 from sim_backends.wire.modbus import AnalogInputModule, CounterModule, ModbusLineServer
+from sim_backends.wire.zaber import zaber_build, zaber_faults, zaber_section
 
 #: model seconds per wall second when time_scale is 0: settling is always over
 _INSTANT_RATE = 1e9
@@ -124,6 +125,7 @@ def _grbl_faults(server: StageServer, faults: WireFaults) -> None:
 #: holds the matching row of what each reports.
 WIRE_CONTROLLERS: dict[str, WireController] = {
     "grbl": WireController(_grbl_build, _grbl_section, _grbl_faults),
+    "zaber": WireController(zaber_build, zaber_section, zaber_faults),
 }
 
 
@@ -172,6 +174,7 @@ class WireOptions:
     homing_enabled: bool = True  # GRBL powers up locked ([MSG:'$H'|'$X' to unlock])
     grbl_resets_on_open: bool = False  # an Arduino with DTR auto-reset: banner on every open
     port_base: int | None = None  # rs485, motion, dro at base, base+1, base+2; else free ports
+    zaber_layout: Literal["chain", "controller"] = "chain"  # Zaber: 3 devices, or 3 axes of one
 
 
 class WireBench:

@@ -59,7 +59,7 @@ import contextlib
 import socket
 import threading
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -70,6 +70,10 @@ from sim_backends.wire.faults import STREAM_ZABER, FaultDice, ZaberFaults
 from sim_backends.wire.grbl.motion import Move
 from sim_backends.wire.lines import SocketLine
 from sim_backends.wire.loopback import LOOPBACK
+
+if TYPE_CHECKING:  # the bench imports this module for its row, not the reverse
+    from sim_backends.wire.bench import StageServer, WireBench
+    from sim_backends.wire.faults import WireFaults
 
 #: device units (manual, "Physical Units")
 VELOCITY_UNITS = 1.6384
@@ -475,30 +479,44 @@ class ZaberEmulator(SocketLine):
             return any(a.motion is not None for a in self.axes)
 
 
-# -- the row of this controller in a simulated bench (sim.stage.controller: zaber) ------------
-def zaber_layout(wire: object) -> Layout:
-    """How the simulated bench wires its Zaber axes (``WireOptions.zaber_layout``; chain)."""
-    layout = getattr(getattr(wire, "options", None), "zaber_layout", "chain")
-    return "controller" if layout == "controller" else "chain"
+# -- this controller's row in a simulated bench (sim.stage.controller: zaber) ----------------
+def zaber_build(wire: WireBench, port: int) -> ZaberEmulator:
+    """The emulator of ``wire``'s stage: its model, clock, faults and ``zaber_layout``."""
+    return ZaberEmulator(
+        wire.model,
+        layout=wire.options.zaber_layout,
+        clock=wire.clock,
+        faults=wire.faults.zaber,
+        seed=wire.seed,
+        host=wire.host,
+        port=port,
+    )
 
 
-def bench_stage_section(
-    server: ZaberEmulator, feed_mm_min: float, travel_mm: dict[str, tuple[float, float]]
-) -> tuple[dict[str, dict[str, object]], dict[str, object]]:
-    """(buses, stage): the bench file's ``buses:`` entry and ``stage:`` section of the
-    real ``zaber`` driver pointed at ``server`` (docs/reference.md §12)."""
-    buses: dict[str, dict[str, object]] = {
+def zaber_section(
+    wire: WireBench, server: StageServer
+) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
+    """(buses, stage): the bench file's ``zaber`` bus and ``stage:`` section of the real
+    ``zaber`` driver pointed at ``server`` (docs/reference.md §12)."""
+    assert isinstance(server, ZaberEmulator)
+    st = wire.sim.stage
+    buses: dict[str, dict[str, Any]] = {
         "zaber": {"port": server.url, "baudrate": 115200, "timeout_s": 0.5}
     }
-    stage: dict[str, object] = {
+    stage: dict[str, Any] = {
         "driver": "zaber",
         "bus": "zaber",
         "axes": {
             name: {"device": ax.device, "axis": ax.number, "microstep_mm": ax.microstep_mm}
             for name, ax in zip("xyz", server.axes, strict=True)
         },
-        "feed_mm_min": feed_mm_min,
-        "travel_mm": {a: [float(lo), float(hi)] for a, (lo, hi) in travel_mm.items()},
+        "feed_mm_min": st.feed_mm_min,
+        "travel_mm": {a: [float(lo), float(hi)] for a, (lo, hi) in st.travel_mm.items()},
         "home_on_start": False,
     }
     return buses, stage
+
+
+def zaber_faults(server: StageServer, faults: WireFaults) -> None:
+    if isinstance(server, ZaberEmulator):
+        server.faults = faults.zaber
