@@ -27,7 +27,7 @@ import yaml
 
 from drivers.bus import Bus
 from drivers.grbl import GrblStage
-from drivers.zaber import ZaberAxis, ZaberStage
+from drivers.zaber.stage import ZaberAxis, ZaberStage
 from sim_backends.bench import BenchModel
 from sim_backends.config import SimConfig
 from sim_backends.wire.bench import ScaledWallClock

@@ -27,11 +27,7 @@ from drivers.errors import (
     TravelLimitError,
 )
 from drivers.zaber import (
-    ZaberAxis,
     ZaberAxisSettings,
-    ZaberLimitError,
-    ZaberRejected,
-    ZaberStage,
     accel_data,
     encode_command,
     lrc,
@@ -39,6 +35,8 @@ from drivers.zaber import (
     parse_warnings,
     speed_data,
 )
+from drivers.zaber.session import ZaberRejected
+from drivers.zaber.stage import ZaberAxis, ZaberLimitError, ZaberStage
 
 STEP = 0.001  # mm per microstep in these tests (1 µm)
 CHAIN = {a: ZaberAxis(device=i + 1, axis=1, microstep_mm=STEP) for i, a in enumerate("xyz")}

@@ -16,7 +16,8 @@ import pytest
 
 from drivers.bus import Bus
 from drivers.errors import StageError, StallAlarm, TravelLimitError
-from drivers.zaber import ZaberAxis, ZaberLimitError, ZaberStage, lrc
+from drivers.zaber import lrc
+from drivers.zaber.stage import ZaberAxis, ZaberLimitError, ZaberStage
 from sim_backends.bench import BenchModel
 from sim_backends.config import SimConfig
 from sim_backends.wire.bench import ScaledWallClock

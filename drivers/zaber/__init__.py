@@ -14,11 +14,17 @@ each one job, all following Zaber's ASCII protocol manual
   (:class:`ZaberSession`), rejections as typed errors.
 - :mod:`drivers.zaber.stage`: the stage (:class:`ZaberStage`): connect,
   home, move, stop (``stop``; ``estop`` only as the last resort).
-- :mod:`drivers.zaber.config`: the bench-file settings (``ZaberConfig``,
-  registered in :mod:`drivers.registry`; not imported here, so that loading
-  a bench file stays light).
+- :mod:`drivers.zaber.config`: the bench-file settings (:class:`ZaberConfig`),
+  registered in :mod:`drivers.registry`.
+
+The names below are importable from ``drivers.zaber`` itself: the light
+parts only (no transport), so that loading a bench file, which imports
+:mod:`drivers.zaber.config` and so this package, opens no serial library.
+The session and the stage are imported from their modules
+(``from drivers.zaber.stage import ZaberStage``).
 """
 
+from drivers.zaber.config import ZaberAxisConfig, ZaberConfig
 from drivers.zaber.protocol import (
     REJECTION_REASONS,
     WARNING_FLAGS,
@@ -28,26 +34,20 @@ from drivers.zaber.protocol import (
     parse_line,
     parse_warnings,
 )
-from drivers.zaber.session import ZaberRejected, ZaberSession
-from drivers.zaber.settings import ZaberAxisSettings, accel_data, speed_data
-from drivers.zaber.stage import FAULT_KINDS, ZaberAxis, ZaberLimitError, ZaberStage, fault_alarm
+from drivers.zaber.settings import ZaberAxisSettings, accel_data, speed_data, zaber_limits
 
 __all__ = [
-    "FAULT_KINDS",
     "REJECTION_REASONS",
     "WARNING_FLAGS",
-    "ZaberAxis",
+    "ZaberAxisConfig",
     "ZaberAxisSettings",
-    "ZaberLimitError",
+    "ZaberConfig",
     "ZaberLine",
-    "ZaberRejected",
-    "ZaberSession",
-    "ZaberStage",
     "accel_data",
     "encode_command",
-    "fault_alarm",
     "lrc",
     "parse_line",
     "parse_warnings",
     "speed_data",
+    "zaber_limits",
 ]
