@@ -335,7 +335,13 @@ def check_campaign(
 
     With ``command_for`` every check applies to the commands C·t (docs/reference.md §4)."""
     plan = build_plan(campaign, command_for)
-    plan.problems.extend(check_travel(plan, bench.travel_mm))
+    if bench.travel_mm is not None:
+        plan.problems.extend(check_travel(plan, bench.travel_mm))
+    else:
+        plan.notes.append(
+            "travel_mm is the controller's own box: every point is checked against it "
+            "when the controller answers (orthod check reads it, run checks at its start)"
+        )
     if bench.sim is not None:
         from drivers.analog import HGC_MODELS
         from sim_backends.bench import BenchModel, predict_readings_mm
@@ -369,8 +375,15 @@ def check_campaign(
         read_time = 2 * (40 * 11 / baud + 0.005)
         start = None
         module_period = None
+    timed = plan
+    if campaign.acquisition.decided:
+        from orthod.campaign.rounds import in_rounds, round_order
+
+        # the planned maximum: every round, with its own traversal and approaches
+        acq = campaign.acquisition
+        timed = round_order(in_rounds(plan, acq.looks_planned, acq.approach_mm))
     plan.duration_s = estimate_duration(
-        plan, campaign, bench.feed_mm_min, read_time, start, bench.sample_period_s
+        timed, campaign, bench.feed_mm_min, read_time, start, bench.sample_period_s
     )
     plan.warnings.extend(
         sampling_warnings(campaign, read_time, bench.sample_period_s, module_period)
