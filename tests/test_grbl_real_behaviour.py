@@ -483,3 +483,20 @@ def test_an_alarm_mid_run_is_not_retried_and_the_stop_does_not_fail(tmp_path) ->
     assert moves == 8  # nothing was sent after the alarm's move
     assert not [e for e in events if e["event"] == "stop_failed"]
     assert wire.grbl.discarded_resets == 0  # any reset waited for [MSG:Reset to continue]
+
+
+@pytest.mark.parametrize("homing", [0, 1])
+def test_a_board_found_in_alarm_on_a_pressed_switch_is_homed_or_refused(homing) -> None:
+    pressed = status("Alarm", 0, 0, 0, "|FS:0,0|Pn:Y")
+    steps = [(b"?", pressed), (b"$$\n", dollars(homing=homing)), (b"?", pressed)]
+    if homing:
+        steps += [(b"$H\n", b"ok\r\n"), (b"G90 G21\n", b"ok\r\n")]
+    stage, fake, _ = stage_on(steps)
+    if homing:
+        stage.connect()
+        assert [e["event"] for e in stage.events] == ["stage_recovery", "homed"]
+    else:
+        with pytest.raises(StageError, match=r"after \[MSG:Check Limits\] the Y limit switch"):
+            stage.connect()
+        assert b"$X" not in bytes(fake.written)
+    fake.assert_done()

@@ -192,11 +192,18 @@ class GrblStage(GrblSession, Stage):
         status = self.query_status()
         self._refuse_if_moving(status)
         settings = self.settings or self._read_settings()
+        pins = self.limit_pins(status) if status.state == "Alarm" else ""
         if self.home_on_start and not self._homed:
             self._home_cycle()
         elif self._position_lost and settings.homing_enabled:
             self._event("stage_recovery", action="$H", reason="position lost")
             self._home_cycle()
+        elif pins and settings.homing_enabled:
+            # found in Alarm on a pressed switch ([MSG:Check Limits]): home off it
+            self._event("stage_recovery", action="$H", reason=f"limit switch pressed (Pn:{pins})")
+            self._home_cycle()
+        elif pins:
+            raise self._pressed_switch_error(pins, self._last_alarm or "Check Limits", settings)
         elif status.state == "Alarm" or self._locked:
             self._unlock(settings)
         self._command("G90 G21")
@@ -221,9 +228,10 @@ class GrblStage(GrblSession, Stage):
         self, pins: str, alarm: int | str, settings: GrblSettings
     ) -> StageError:
         names = " and ".join(f"{p} limit switch" for p in pins)
+        after = f"ALARM:{alarm}" if isinstance(alarm, int) else f"[MSG:{alarm}]"
         err = self._error(
             StageError,
-            f"after ALARM:{alarm} the {names} {'is' if len(pins) == 1 else 'are'} still "
+            f"after {after} the {names} {'is' if len(pins) == 1 else 'are'} still "
             f"pressed (Pn:{pins}); homing is disabled ($22=0), and stock GRBL raises "
             "ALARM:1 again the moment a move lets the switch go, so the stage was left "
             "locked (nothing unlocked or moved). Either enable homing ($22=1) and home "
