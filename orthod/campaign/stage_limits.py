@@ -119,10 +119,14 @@ def check_controller(campaign: CampaignConfig, plan: Plan, bench: BenchConfig) -
     to ``plan``. An unreachable controller is a note: ``run`` checks again."""
     from drivers.errors import DeviceError
     from orthod.campaign.bench_access import open_bench
+    from orthod.campaign.timing import set_duration, timing_of_bench
 
     try:
         with open_bench(bench) as hw:
             limits = limits_of_stage(hw.stage)
+            # the duration again, with the controller's own rates and accelerations
+            timing = timing_of_bench(bench, campaign, limits)
+            set_duration(plan, campaign, bench, timing)
     except DeviceError as exc:
         plan.notes.append(
             f"the controller's settings could not be read ({exc}); the step grid and "
