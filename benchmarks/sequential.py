@@ -64,14 +64,22 @@ IDEAL = {"stage": {"straightness_um": 0.0, "steps_per_mm": 100_000}}
 
 
 def _with(
-    sim: SimConfig, noise_sd_mm: float, angles: tuple[float, float, float], ideal: bool = True
+    sim: SimConfig,
+    noise_sd_mm: float,
+    angles: tuple[float, float, float],
+    ideal: bool = True,
+    period_s: float | None = None,
 ) -> SimConfig:
+    """The bench with this noise and these angles (``period_s``: the module's conversion
+    period, None: the bench's own)."""
     data = sim.model_dump(mode="json")
     data["sensors"]["noise_sd_mm"] = noise_sd_mm
     data["stage"]["angles_deg"] = dict(zip(("xy", "xz", "yz"), angles, strict=True))
     if ideal:
         for section, values in IDEAL.items():
             data[section].update(values)
+    if period_s is not None:
+        data["sensors"]["sample_period_s"] = period_s
     return SimConfig.model_validate(data)
 
 
@@ -162,8 +170,22 @@ def simulate(sim_cfg, campaign, looks, runs, rng, chunk=1000):
         for j in range(looks):
             ends[:, j] = np.maximum(ends[:, j], rows[n]["t"][:, r == j].max(axis=1))
     ends = np.maximum.accumulate(ends, axis=1)
+    # as a share of the rounds' planned maximum (the whole plan, in rounds)
     share = ends[np.arange(b), stop_look - 1] / ends[:, -1]
     return fixed, seq, share, big_u_end, ks
+
+
+def fixed_design_s(sim_cfg, campaign, rng) -> tuple[float, float]:
+    """Bench time (s) of the plan in its plain order (the fixed design) and in rounds."""
+    plan = build_plan(campaign)
+    rounds = round_order(
+        in_rounds(plan, campaign.acquisition.looks_planned, campaign.acquisition.approach_mm)
+    )
+    out = []
+    for p in (plan, rounds):
+        sim = simulate_campaigns(sim_cfg, campaign, p, rng, 1)
+        out.append(max(float(t.max()) for t in sim.time_s))
+    return out[0], out[1]
 
 
 def round_of_array(index: np.ndarray, looks: int) -> np.ndarray:
@@ -189,8 +211,15 @@ def main() -> None:
         default="ideal",
         help="ideal: the shipped bench without straightness, on a 0.01 µm step grid",
     )
+    ap.add_argument(
+        "--module-period-s",
+        type=float,
+        default=None,
+        help="the module's conversion period (0.1: ADAM-4017+ class; default the bench's 0)",
+    )
     args = ap.parse_args()
     ideal = args.bench == "ideal"
+    period = args.module_period_s
     t0 = time.perf_counter()
     base, campaign = _setup(args.looks)
     rng = np.random.default_rng(args.seed)
@@ -199,7 +228,7 @@ def main() -> None:
     noise = 0.01
     for _ in range(3):  # U is not quite ∝ noise: the axes' straightness adds to the residuals
         _, _, _, big_u, _ = simulate(
-            _with(base, noise, (90,) * 3, ideal), campaign, args.looks, 300, rng
+            _with(base, noise, (90,) * 3, ideal, period), campaign, args.looks, 300, rng
         )
         noise *= target_u / float(np.median(big_u))
     print(
@@ -218,7 +247,7 @@ def main() -> None:
     ):
         angles = (90 - d, 90 + d, 90 - d)
         fixed, seq, _, big_u, ks = simulate(
-            _with(base, noise, angles, ideal), campaign, args.looks, args.runs, rng
+            _with(base, noise, angles, ideal, period), campaign, args.looks, args.runs, rng
         )
         n = fixed.size
         for name, v in (("fixed", fixed), ("sequential", seq)):
@@ -239,19 +268,27 @@ def main() -> None:
             f"with the sequential; U_end median {np.median(big_u):.4f}°; {n} pair-runs"
         )
     print(f"k_j = {', '.join(f'{k:.3f}' for k in ks)}")
+    fixed_s, rounds_s = fixed_design_s(
+        _with(base, noise, (90.0,) * 3, ideal, period), campaign, rng
+    )
+    print(
+        f"bench time of the plan: fixed design {fixed_s:.1f} s, in {args.looks} rounds "
+        f"{rounds_s:.1f} s ({rounds_s / fixed_s:.2f}×: each round travels every line again)"
+    )
     for label, angles in (
         ("square stage (0°)", (90.0, 90.0, 90.0)),
         ("0.1° out", (89.9, 90.1, 89.9)),
     ):
         _, seq, share, _, _ = simulate(
-            _with(base, noise, angles, ideal), campaign, args.looks, args.runs, rng
+            _with(base, noise, angles, ideal, period), campaign, args.looks, args.runs, rng
         )
         right = -1 if angles[0] == 90.0 else 1
         wrong = int(np.sum(seq == -right))
         print(
             f"far from T, {label}: bench time used {np.mean(share):.1%} of the plan "
             f"(time saved {1 - np.mean(share):.1%}); ≤ 0.6 of the plan in {np.mean(share <= 0.6):.1%} "
-            f"of runs; verdicts right {np.mean(seq == right):.2%}, wrong {wrong}"
+            f"of runs; verdicts right {np.mean(seq == right):.2%}, wrong {wrong}; "
+            f"{np.mean(share) * rounds_s / fixed_s:.1%} of the fixed design's time"
         )
     for label in ("T + U_target/2", "T − U_target/2"):
         ok = totals[(label, "sequential")] <= totals[(label, "fixed")]
