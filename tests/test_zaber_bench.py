@@ -244,3 +244,45 @@ def test_check_reads_the_devices_limits_and_refuses_a_tolerance_finer_than_a_mic
         "check", str(demo_campaign(tmp_path, sim_bench, "fine-sim", tolerance_mm=0.0005))
     )
     assert code == 2 and "finer than one step of axis x (0.001 mm" in err
+
+
+def test_the_daemon_reads_moves_runs_and_aborts_through_the_zaber_driver(
+    served, serve, workdir: Path
+) -> None:
+    import httpx
+    from serve_process import wait_until
+
+    final = ("completed", "failed", "aborted")
+    campaign = yaml.safe_load((ROOT / "configs" / "campaign-demo.yaml").read_text())
+    campaign.pop("bench")
+    campaign["acquisition"]["settle_s"] = 0.0
+    for traj in campaign["trajectories"]:
+        traj["points"] = 5
+    body = yaml.safe_dump(campaign).encode()
+    yaml_type = {"Content-Type": "application/yaml"}
+
+    _, path, emu = served()
+    d = serve(path)
+    c = httpx.Client(base_url=d.url, timeout=30)
+    reading = c.get("/v1/readings").json()
+    assert reading["stage"] == pytest.approx({"x": 25.0, "y": 25.0, "z": 25.0})
+    r = c.post("/v1/stage/move", json={"to_mm": [24.0004, 25.0, 25.5], "frame": "stage"})
+    assert r.status_code == 200, r.text
+    assert emu.positions_usteps() == [24000, 25000, 25500]
+    rid = c.post("/v1/runs", content=body, headers=yaml_type).json()["id"]
+    rec = wait_until(lambda: (x := c.get(f"/v1/runs/{rid}").json())["state"] in final and x, 60)
+    assert rec["state"] == "completed" and rec["progress"] == {"done": 15, "total": 15}
+    d.stop()
+
+    # in real time, so that the abort comes while the stage moves: it is `stop`
+    _, slow_path, slow = served(time_scale=1.0)
+    d = serve(slow_path, runs="slow-runs")
+    c = httpx.Client(base_url=d.url, timeout=30)
+    rid = c.post("/v1/runs", content=body, headers=yaml_type).json()["id"]
+    wait_until(lambda: slow.busy(), 30)
+    assert c.post(f"/v1/runs/{rid}/abort").status_code == 200
+    rec = wait_until(lambda: (x := c.get(f"/v1/runs/{rid}").json())["state"] in final and x, 30)
+    assert rec["state"] == "aborted"
+    assert not slow.busy()
+    assert any(r.endswith(" stop") for r in slow.received)
+    assert not any("estop" in r for r in slow.received)
