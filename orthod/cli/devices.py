@@ -140,8 +140,6 @@ def _act(bench: Bench, action: Callable[[Bench], None]) -> None:
             try:
                 bench.stage.stop()
                 _err("interrupted: stage stopped")
-                    f"interrupted: stage stopped ({bench.stage.controller_name}: decelerated, position kept where it can)"
-                )
             except DeviceError as stop_exc:
                 _err(f"interrupted: stopping the stage failed too: {stop_exc}")
         else:
