@@ -204,8 +204,10 @@ def test_marlin_export_counts_and_says_the_min_pos_band(cli, run):
     assert printed >= off
     assert printed == pytest.approx(worst * 1000, abs=0.01)
     # without SKEW_CORRECTION_FOR_Z, J and K are 0: what that costs is said
-    m = re.search(r"then the residual is ([0-9.]+) µm", out)
+    m = re.search(r"then the residual is ([0-9.]+) µm \(([0-9.]+) µm outside the band\)", out)
     assert m and float(m.group(1)) > 100
+    # outside the band, what J and K alone correct: |xz|·100 mm at the top of the travel
+    assert float(m.group(2)) > 100 * abs(f["xz"]) * 1000 * 0.9
 
 
 def test_rrf_export_says_p0(cli, run):

@@ -189,7 +189,9 @@ def marlin(comp: RunCompensation) -> str:
 
     plain = comp.residual_um(lambda r: skew_transform(printed, r))
     residual = worst_um(printed)
-    without_z = worst_um({**printed, "xz": 0.0, "yz": 0.0})
+    no_z = {**printed, "xz": 0.0, "yz": 0.0}
+    without_z = worst_um(no_z)
+    without_z_plain = comp.residual_um(lambda r: skew_transform(no_z, r))
     (x0, _), (y0, _) = travel["x"], travel["y"]
     out = _header(comp, ";", "Marlin skew correction (M852)")
     out += _factor_lines(comp, ";")
@@ -206,7 +208,7 @@ def marlin(comp: RunCompensation) -> str:
         "; Keep the work above MIN_POS + 1 mm in X and Y, or set X_MIN_POS/Y_MIN_POS 1 mm lower.",
         "; needs SKEW_CORRECTION and SKEW_CORRECTION_GCODE in Configuration.h; J and K (XZ, YZ)",
         "; are silently ignored without SKEW_CORRECTION_FOR_Z: then the residual is "
-        f"{without_z:.3f} µm.",
+        f"{without_z:.3f} µm ({without_z_plain:.3f} µm outside the band).",
         "; M500 needs EEPROM_SETTINGS. G21 first: Marlin reads M852's values as lengths, and",
         "; under G20 (inches) they would be scaled by 25.4.",
         "G21",
