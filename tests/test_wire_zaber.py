@@ -15,8 +15,9 @@ from collections.abc import Iterator
 import pytest
 
 from drivers.bus import Bus
-from drivers.errors import StageError, TravelLimitError
-from drivers.zaber import ZaberAxis, ZaberFault, ZaberLimitError, ZaberStage, lrc
+from drivers.errors import StageError, StallAlarm, TravelLimitError
+from drivers.zaber import lrc
+from drivers.zaber.stage import ZaberAxis, ZaberLimitError, ZaberStage
 from sim_backends.bench import BenchModel
 from sim_backends.config import SimConfig
 from sim_backends.wire.bench import ScaledWallClock
@@ -168,16 +169,18 @@ def test_a_stall_mid_move_is_a_fault_naming_the_axis_and_the_next_connect_clears
         events: list[dict] = []
         stage.on_event = events.append
         with pytest.raises(
-            ZaberFault, match=r"axis y \(device 2 axis 1\): FS \(stalled and stopped\)"
+            StallAlarm, match=r"axis y \(device 2 axis 1\): FS \(stalled and stopped\)"
         ) as exc:
             stage.move_to((20.0, 20.0, 20.0))
-        assert exc.value.axis == "y" and exc.value.flag == "FS"
+        assert exc.value.axis == "y" and exc.value.code == "FS"
         assert not e.busy()
         assert 5000 < e.positions_usteps()[1] < 15000  # halfway, where it stalled
         assert [ev["event"] for ev in events] == ["position_lost", "stage_stopped"]
-        stage.move_to((20.0, 20.0, 20.0))  # recovers: warnings clear, then the move
+        stage.move_to((20.0, 20.0, 20.0))  # recovers: warnings clear, home, then the move
         assert e.positions_usteps() == [20000, 20000, 20000]
-        assert events[2]["event"] == "stage_recovered" and events[2]["cleared"]["y"] == ["FS"]
+        assert [ev["event"] for ev in events[2:]] == ["stage_recovered", "stage_recovery", "homed"]
+        assert events[2]["cleared"]["y"] == ["FS"]
+        assert sum(r.endswith(" home") for r in e.received) == 3
 
 
 def test_no_reference_position_is_refused_until_homed() -> None:
@@ -191,3 +194,30 @@ def test_no_reference_position_is_refused_until_homed() -> None:
         stage.home()
         stage.move_to((1.0, 1.0, 1.0))
         assert e.positions_usteps() == [1000, 1000, 1000]
+
+
+def test_stop_decelerates_at_accel_and_estop_stands_at_once() -> None:
+    # 10 mm/s, ~98 mm/s²: a stop takes ~0.1 s, ~0.5 mm
+    with emulator(time_scale=1.0) as e, socket.create_connection((e.host, e.port), 2.0) as s:
+
+        def ask(line: bytes) -> str:
+            s.sendall(line)
+            buf = b""
+            while not buf.endswith(b"\r\n"):
+                buf += s.recv(4096)
+            return buf.decode().strip()
+
+        assert ask(b"/1 1 1 move abs 40000\n") == "@01 1 1 OK BUSY -- 0"
+        assert ask(b"/2 1 2 move rel 40000\n") == "@02 1 2 OK BUSY -- 0"
+        time.sleep(0.3)  # both at full speed
+        stopped = ask(b"/1 1 3 stop\n")
+        estopped = ask(b"/2 1 4 estop\n")
+        assert stopped.startswith("@01 1 3 OK BUSY NI")  # still decelerating
+        assert estopped.startswith("@02 1 4 OK IDLE NI")  # standing at once
+        x_at_stop = int(ask(b"/1 1 5 get pos\n").split()[-1])
+        y_at_estop = int(ask(b"/2 1 6 get pos\n").split()[-1])
+        time.sleep(0.3)
+        x_final = int(ask(b"/1 1 7 get pos\n").split()[-1])
+        assert ask(b"/2 1 8 get pos\n").split()[-1] == str(y_at_estop)
+        assert x_final - x_at_stop > 100  # it went on, decelerating
+        assert ask(b"/1 1 9 get pos\n").split()[4] == "IDLE"

@@ -14,9 +14,17 @@ each one job, all following Zaber's ASCII protocol manual
   (:class:`ZaberSession`), rejections as typed errors.
 - :mod:`drivers.zaber.stage`: the stage (:class:`ZaberStage`): connect,
   home, move, stop (``stop``; ``estop`` only as the last resort).
-- :mod:`drivers.zaber.config`: the bench-file settings (:class:`ZaberConfig`).
+- :mod:`drivers.zaber.config`: the bench-file settings (:class:`ZaberConfig`),
+  registered in :mod:`drivers.registry`.
+
+The names below are importable from ``drivers.zaber`` itself: the light
+parts only (no transport), so that loading a bench file, which imports
+:mod:`drivers.zaber.config` and so this package, opens no serial library.
+The session and the stage are imported from their modules
+(``from drivers.zaber.stage import ZaberStage``).
 """
 
+from drivers.zaber.config import ZaberAxisConfig, ZaberConfig
 from drivers.zaber.protocol import (
     REJECTION_REASONS,
     WARNING_FLAGS,
@@ -26,25 +34,20 @@ from drivers.zaber.protocol import (
     parse_line,
     parse_warnings,
 )
-from drivers.zaber.session import ZaberRejected, ZaberSession
-from drivers.zaber.settings import ZaberAxisSettings, accel_data, speed_data
-from drivers.zaber.stage import ZaberAxis, ZaberFault, ZaberLimitError, ZaberStage
+from drivers.zaber.settings import ZaberAxisSettings, accel_data, speed_data, zaber_limits
 
 __all__ = [
     "REJECTION_REASONS",
     "WARNING_FLAGS",
-    "ZaberAxis",
+    "ZaberAxisConfig",
     "ZaberAxisSettings",
-    "ZaberFault",
-    "ZaberLimitError",
+    "ZaberConfig",
     "ZaberLine",
-    "ZaberRejected",
-    "ZaberSession",
-    "ZaberStage",
     "accel_data",
     "encode_command",
     "lrc",
     "parse_line",
     "parse_warnings",
     "speed_data",
+    "zaber_limits",
 ]
