@@ -349,16 +349,7 @@ def check_campaign(
     from orthod.campaign.timing import set_duration, timing_of_bench
 
     timing = timing_of_bench(bench, campaign)
-    if campaign.acquisition.decided:
-        from orthod.campaign.rounds import in_rounds, round_order
-
-        # the planned maximum: every round, with its own traversals and approaches
-        acq = campaign.acquisition
-        timed = round_order(in_rounds(plan, acq.looks_planned, acq.approach_mm))
-        set_duration(timed, campaign, bench, timing)
-        plan.duration_s, plan.breakdown_s = timed.duration_s, timed.breakdown_s
-    else:
-        set_duration(plan, campaign, bench, timing)
+    set_duration(plan, campaign, bench, timing)  # until: decided: the rounds' maximum
     read_time = timing.read_s
     plan.warnings.extend(
         sampling_warnings(campaign, read_time, bench.sample_period_s, module_period)
