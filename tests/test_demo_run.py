@@ -55,6 +55,7 @@ def test_analyze_reproduces_the_runs_results(workdir, cli):
     run = _run_dir(workdir)
     stored = json.loads((run / "results.json").read_text())
     stored.pop("run"), stored.pop("meta")  # a re-analysis is not a run: no traceability
+    stored.pop("to_decide", None)  # nor the planner's answer from the run's own timing
     code, out, _ = cli("analyze", str(run), str(run / "samples.csv"), "--json")
     assert code == 0
     docs = [json.loads(line) for line in out.strip().splitlines()]

@@ -288,7 +288,7 @@ def test_a_run_left_undecided_by_its_u_carries_the_planners_answer_from_it(workd
     undecided = [p for p, a in res["angles"].items() if a["verdict"] == "undecided"]
     assert undecided, "the demo's U leaves pairs undecided"
     ans = res["to_decide"]
-    assert ans["pairs"] == undecided and ans["from"] == out.run_dir.name
+    assert ans["pairs"] == undecided
     assert "error" not in ans, ans
     assert ans["reachable"] is True and ans["duration_s"] > 0
     for pair in undecided:

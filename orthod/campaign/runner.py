@@ -542,7 +542,9 @@ def planner_answer(
     if not needed:
         return None
     tur = min(MAX_PLANNER_TUR, max(needed.values()))
-    answer: dict[str, Any] = {"pairs": list(needed), "tur": tur, "from": run_dir.name}
+    # planned from this run (results.json's run.dir): nothing here names it, so that
+    # two runs of one seed keep identical results
+    answer: dict[str, Any] = {"pairs": list(needed), "tur": tur}
     try:
         from orthod.campaign.planner import (
             inputs_from_run,
