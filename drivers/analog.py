@@ -32,6 +32,24 @@ def check_model(model: str) -> str:
     return model
 
 
+def check_input_range_v(v: tuple[float, float]) -> tuple[float, float]:
+    """A module's input range ``[lo, hi]`` in volts, or ValueError (config validators).
+
+    The volts of a count divide by hi − lo (offset-binary) or by hi (two's
+    complement): an empty or upside-down range would divide by zero, or
+    invert every reading, at the first read.
+    """
+    lo, hi = v
+    if not lo < hi:
+        raise ValueError(f"[{lo:g}, {hi:g}]: the low end must be below the high end")
+    if not hi > 0 or max(abs(lo), abs(hi)) > 100:
+        raise ValueError(
+            f"[{lo:g}, {hi:g}]: the module's input range in volts (e.g. [-5, 5] or "
+            "[0, 10]) has a positive high end, both ends within ±100 V"
+        )
+    return v
+
+
 @dataclass(frozen=True)
 class ChannelScale:
     """reading_mm = sign·(offset_mm + mm_per_volt·V)."""

@@ -20,7 +20,13 @@ from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, Union, get_
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from drivers.analog import ChannelScale, check_model, preset_scale, reading_resolution_mm
+from drivers.analog import (
+    ChannelScale,
+    check_input_range_v,
+    check_model,
+    preset_scale,
+    reading_resolution_mm,
+)
 
 if TYPE_CHECKING:
     from drivers.bus import Bus
@@ -110,6 +116,10 @@ class HgcModbusAiConfig(_Device):
         "point are spaced by it. 0: every read is taken as new (reads back to back)",
     )
     channels: dict[Literal["a", "b", "c"], HgcChannel]
+
+    _input_range = field_validator("input_range_v")(
+        classmethod(lambda cls, v: check_input_range_v(v))
+    )
 
     @field_validator("channels")
     @classmethod

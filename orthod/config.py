@@ -181,6 +181,32 @@ class BenchConfig(_Strict):
             return self.sim.sensors.resolution_mm()
         return self.sensors.resolution_mm() if self.sensors is not None else 0.0
 
+    def sensor_reading_ranges_mm(self) -> dict[str, tuple[float, float]]:
+        """The readings each sensor (``u``, ``v``, ``w`` for a, b, c) can give, mm.
+
+        The HG-C's 0–5 V output spans its measuring range (±R about mid-range
+        for a model preset; ``sign·(offset_mm + mm_per_volt·V)`` in general),
+        widened by 2 % of the span at each end for the analog noise about the
+        ends. A reading outside it cannot come from the sensor.
+        """
+        from drivers.analog import FULL_SCALE_V, HGC_MODELS, ChannelScale
+
+        if self.sim is not None:
+            half = HGC_MODELS[self.sim.sensors.model][1]
+            scales = dict.fromkeys("abc", ChannelScale(2 * half / FULL_SCALE_V, -half))
+        elif self.sensors is not None:
+            scales = {k: ch.scale() for k, ch in self.sensors.channels.items()}
+        else:
+            return {}
+        out: dict[str, tuple[float, float]] = {}
+        for sensor, column in zip("abc", "uvw", strict=True):
+            if sensor not in scales:
+                continue
+            ends = sorted((scales[sensor].mm(0.0), scales[sensor].mm(FULL_SCALE_V)))
+            margin = 0.02 * (ends[1] - ends[0])
+            out[column] = (ends[0] - margin, ends[1] + margin)
+        return out
+
     @property
     def stage_settings(self) -> GrblConfig | SimStageConfig:
         """The stage section of either kind of bench (validated to exist)."""
@@ -367,7 +393,12 @@ def load_campaign(path: str | Path) -> LoadedCampaign:
     if isinstance(campaign.bench, BenchConfig):
         bench = campaign.bench
     elif isinstance(campaign.bench, str):
-        bench_path = (p.parent / campaign.bench).resolve()
+        try:
+            bench_path = (p.parent / campaign.bench).resolve()
+        except (OSError, RuntimeError):  # a loop of symbolic links
+            raise ConfigError(
+                str(p), [("bench", lines.get(("bench",)), "a loop of symbolic links")]
+            ) from None
         if not bench_path.exists():
             raise ConfigError(
                 str(p), [("bench", lines.get(("bench",)), f"bench file {bench_path} not found")]

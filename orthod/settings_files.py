@@ -9,13 +9,16 @@ campaign, bench and analysis files (:mod:`orthod.config`), studies, re-analysis.
 
 from __future__ import annotations
 
+import types
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 import yaml
 from pydantic import BaseModel, ValidationError
 
 from orthod.errors import ConfigError
+from orthod.safe_read import UnreadableFile, read_text
 from orthod.yamlio import YamlRefused, load_yaml
 
 
@@ -38,13 +41,10 @@ def _line_map(node: yaml.Node, path: tuple = (), out: dict | None = None) -> dic
 def read_yaml(path: Path) -> tuple[Any, dict]:
     """Parse a YAML file; returns (data, line map). Errors name the file and line."""
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(str(path), [("", None, "file not found")]) from None
-    except IsADirectoryError:
-        raise ConfigError(str(path), [("", None, "is a directory, not a file")]) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(str(path), [("", None, f"cannot read: {exc}")]) from None
+        # bounded: a FIFO, a device or a huge file is refused before it is read
+        text = read_text(path, "settings")
+    except UnreadableFile as exc:
+        raise ConfigError(exc.path, [("", None, exc.reason)]) from None
     try:
         data, node = load_yaml(text)  # bounded: size, aliases, duplicate keys
     except YamlRefused as exc:
@@ -139,13 +139,156 @@ def _is_union(loc: tuple) -> bool:
     return any(isinstance(p, str) and ("[" in p or p.startswith("literal")) for p in loc)
 
 
+def _admits_bool(tp: Any) -> bool:
+    """Whether a field of type ``tp`` may hold a boolean (bool, Any, a Literal of one)."""
+    if tp is bool or tp is Any or tp is object:
+        return True
+    origin = get_origin(tp)
+    if origin is Annotated:
+        return _admits_bool(get_args(tp)[0])
+    if origin is Literal:
+        return any(isinstance(v, bool) for v in get_args(tp))
+    if origin in (Union, types.UnionType):
+        return any(_admits_bool(a) for a in get_args(tp))
+    return False
+
+
+def _bools_as_numbers(tp: Any, value: Any, path: tuple[Any, ...]) -> Iterator[tuple[Any, ...]]:
+    """Paths in ``value`` where a boolean stands for something that is not one.
+
+    YAML 1.1 reads ``on``/``off``/``yes``/``no`` as booleans, and pydantic's lax
+    mode then takes ``True`` for 1 (``samples_per_point: on``) or 1.0 mm
+    (``step_mm: yes``), and ``Literal[1, -1]`` matches ``True`` even in strict
+    mode. The walk follows the model's own annotations (nested models, unions,
+    tuples, lists, dicts) so that only a field declared ``bool`` (or Any) takes one.
+    """
+    if isinstance(value, bool):
+        if not _admits_bool(tp):
+            yield path
+        return
+    origin = get_origin(tp)
+    if origin is Annotated:
+        yield from _bools_as_numbers(get_args(tp)[0], value, path)
+    elif origin in (Union, types.UnionType):
+        members = [a for a in get_args(tp) if a is not type(None)]
+        if isinstance(value, dict):
+            models = [m for m in members if isinstance(m, type) and issubclass(m, BaseModel)]
+            tagged = [m for m in models if _tag_matches(m, value)]
+            chosen = tagged[:1] or models[:1] or [m for m in members if get_origin(m) is dict][:1]
+        elif isinstance(value, list):
+            chosen = [m for m in members if get_origin(m) in (list, tuple, set, frozenset)][:1]
+        else:
+            chosen = []
+        for member in chosen:
+            yield from _bools_as_numbers(member, value, path)
+    elif isinstance(tp, type) and issubclass(tp, BaseModel) and isinstance(value, dict):
+        fields = {f.alias or name: f for name, f in tp.model_fields.items()}
+        fields.update(tp.model_fields)
+        for key, item in value.items():
+            field = fields.get(key)
+            if field is not None:
+                yield from _bools_as_numbers(field.annotation, item, (*path, key))
+    elif origin in (list, set, frozenset) and isinstance(value, list):
+        (item_tp,) = get_args(tp) or (Any,)
+        for i, item in enumerate(value):
+            yield from _bools_as_numbers(item_tp, item, (*path, i))
+    elif origin is tuple and isinstance(value, list):
+        args = get_args(tp)
+        for i, item in enumerate(value):
+            if len(args) == 2 and args[1] is Ellipsis:
+                item_tp = args[0]
+            elif i < len(args):
+                item_tp = args[i]
+            else:
+                break
+            yield from _bools_as_numbers(item_tp, item, (*path, i))
+    elif origin is dict and isinstance(value, dict):
+        args = get_args(tp)
+        value_tp = args[1] if len(args) == 2 else Any
+        for key, item in value.items():
+            yield from _bools_as_numbers(value_tp, item, (*path, key))
+
+
+def _tag_matches(model: type[BaseModel], value: dict[Any, Any]) -> bool:
+    """Whether ``value`` names ``model`` by its ``driver`` (or ``study``) tag."""
+    for tag in ("driver", "study", "method"):
+        field = model.model_fields.get(tag)
+        if field is not None and get_origin(field.annotation) is Literal:
+            return value.get(tag) in get_args(field.annotation)
+    return False
+
+
+def _path_text(path: tuple[Any, ...]) -> str:
+    text = ""
+    for part in path:
+        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
+    return text
+
+
+def _line_of(lines: dict, path: tuple[Any, ...]) -> int | None:
+    return next((lines[path[:n]] for n in range(len(path), 0, -1) if path[:n] in lines), None)
+
+
+def nul_problems(
+    data: Any, lines: dict, prefix: tuple[Any, ...] = ()
+) -> list[tuple[str, int | None, str]]:
+    """(field path, line, reason) for every text value holding a NUL character:
+    no name, path or port of orthod's files can (the system refuses such paths)."""
+    out: list[tuple[str, int | None, str]] = []
+
+    def walk(value: Any, path: tuple[Any, ...]) -> None:
+        if isinstance(value, str):
+            if "\0" in value:
+                full = (*prefix, *path)
+                out.append((_path_text(full), _line_of(lines, full), "a NUL character in text"))
+        elif isinstance(value, dict):
+            for key, item in value.items():
+                walk(item, (*path, key))
+        elif isinstance(value, list):
+            for i, item in enumerate(value):
+                walk(item, (*path, i))
+
+    walk(data, ())
+    return out
+
+
+def bool_problems(
+    model: type[BaseModel], data: Any, lines: dict, prefix: tuple[Any, ...] = ()
+) -> list[tuple[str, int | None, str]]:
+    """(field path, line, reason) for every boolean given where ``model`` wants a number
+    or a word: ``samples_per_point: on`` is refused, not read as 1."""
+    problems: list[tuple[str, int | None, str]] = []
+    for path in _bools_as_numbers(model, data, ()):
+        full = (*prefix, *path)
+        problems.append(
+            (
+                _path_text(full),
+                _line_of(lines, full),
+                "a boolean (YAML reads yes/no/on/off/true/false as one) where a number "
+                "or a word is expected; write the value itself",
+            )
+        )
+    return problems
+
+
 def validate_file(model: type[BaseModel], data: Any, path: Path, lines: dict) -> Any:
     """``data`` (a file's top level) validated as ``model``; problems as one ConfigError."""
     if data is None:
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(str(path), [("", 1, "expected a mapping of keys at the top level")])
+    return validate_section(model, data, path, lines)
+
+
+def validate_section(
+    model: type[BaseModel], data: Any, path: Path, lines: dict, prefix: tuple[Any, ...] = ()
+) -> Any:
+    """``data`` (the part of a file at key path ``prefix``) validated as ``model``:
+    booleans standing for numbers refused first, then pydantic's problems."""
+    refused = nul_problems(data, lines, prefix) + bool_problems(model, data, lines, prefix)
+    if refused:
+        raise ConfigError(str(path), refused)
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(str(path), validation_problems(exc, data, lines)) from None
+        raise ConfigError(str(path), validation_problems(exc, data, lines, prefix)) from None

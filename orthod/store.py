@@ -15,6 +15,7 @@ import json
 import math
 import os
 import secrets
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -26,6 +27,8 @@ import yaml
 from orthod.errors import StorageError, UserInputError
 from orthod.estimate.analysis import TrajectorySamples
 from orthod.locks import FileLock, lock_run_dir
+from orthod.safe_read import exists as safe_exists
+from orthod.safe_read import read_bytes, read_text
 
 SAMPLES_HEADER = (
     "trajectory,index,time_s,cmd_x_mm,cmd_y_mm,cmd_z_mm,enc_x_mm,enc_y_mm,enc_z_mm,"
@@ -144,7 +147,8 @@ RESERVE_NAME = ".orthod.reserve"
 
 def storage_error(exc: OSError, path: Path) -> StorageError:
     """One clear line for an environment failure: what, where, and the errno's name."""
-    where = exc.filename if exc.filename else path
+    # a rename names its target second: that is the file the user knows
+    where = exc.filename2 or exc.filename or path
     name = errno.errorcode.get(exc.errno or 0, "")
     why = exc.strerror or str(exc)
     hint = {
@@ -155,6 +159,7 @@ def storage_error(exc: OSError, path: Path) -> StorageError:
         errno.ENAMETOOLONG: "use a shorter output.dir or campaign name",
         errno.ENOTDIR: "a path component is a file, not a directory",
         errno.EEXIST: "a file of that name is in the way",
+        errno.EISDIR: "a directory of that name is in the way",
     }.get(exc.errno or 0, "")
     return StorageError(
         f"cannot write {where}: {why}"
@@ -333,19 +338,32 @@ def _parse_row(fields: list[str]) -> Sample:
     )
 
 
-def read_samples(path: Path) -> list[Sample]:
+#: the largest magnitude of any length in samples.csv, mm: no stage travels, and no
+#: sensor reads, 10 m (drivers.config.MAX_TRAVEL_MM); beyond it a value is not a
+#: measurement (1e300 would overflow the fit into NaN)
+MAX_LENGTH_MM = 10_000.0
+#: time_s beyond a year of bench time is not a run's clock
+MAX_TIME_S = 366 * 86400.0
+#: reads averaged at one point
+MAX_READS = 1_000_000
+
+#: a check of one parsed row: the reason it is refused, or None
+RowCheck = Callable[[Sample], "str | None"]
+
+
+def read_samples(path: Path, check: RowCheck | None = None) -> list[Sample]:
     """All complete rows of a samples.csv; a torn last line is ignored.
 
     Files written before the ``pass`` column existed read as all pass 0. Any
-    other bad row is an error naming the file and line.
+    other bad row is an error naming the file and line: a field that is no
+    number, a non-finite or implausible value (beyond :data:`MAX_LENGTH_MM`),
+    a repeated point, and whatever ``check`` refuses (the caller's knowledge of
+    the run: a reading outside the sensor's range, a point not in the plan).
+    The file is read bounded (:mod:`orthod.safe_read`): a FIFO or a device is
+    refused, not waited on.
     """
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise UserInputError(f"{path}: file not found") from None
-    except OSError as exc:
-        raise UserInputError(f"{path}: cannot read: {exc}") from None
+    raw = read_bytes(path, "samples")
     text = raw.decode("utf-8", errors="replace")
     lines = text.split("\n")
     torn = not text.endswith("\n")
@@ -363,14 +381,20 @@ def read_samples(path: Path) -> list[Sample]:
     for lineno, line in enumerate(body, start=2):
         if not line.strip():
             continue
-        fields = next(csv.reader([line]))
+        try:
+            fields = next(csv.reader([line]))
+        except csv.Error as exc:  # e.g. a field over csv's 128 KiB limit
+            raise UserInputError(f"{path}:{lineno}: not a CSV row ({exc})") from None
         if len(fields) != ncols:
             raise UserInputError(f"{path}:{lineno}: {len(fields)} columns, expected {ncols}")
         try:
             sample = _parse_row(fields)
             _check_row(sample)
         except ValueError as exc:
-            raise UserInputError(f"{path}:{lineno}: {exc}") from None
+            raise UserInputError(f"{path}:{lineno}: {_short(exc)}") from None
+        why = check(sample) if check is not None else None
+        if why:
+            raise UserInputError(f"{path}:{lineno}: {why}")
         # a point counted twice would shrink U as if it had been measured twice
         key = sample.key
         if key in seen:
@@ -383,22 +407,40 @@ def read_samples(path: Path) -> list[Sample]:
     return samples
 
 
+def _short(exc: ValueError) -> str:
+    """A parse error's message with the offending text cut to a readable length."""
+    text = str(exc)
+    return text if len(text) <= 200 else text[:160] + f"… ({len(text)} characters)"
+
+
 def _check_row(s: Sample) -> None:
-    """A row's numbers mean something: finite, n ≥ 1, index ≥ 0 (ValueError why not)."""
+    """A row's numbers mean something: finite and plausible, n ≥ 1, index ≥ 0
+    (ValueError why not)."""
     if s.index < 0:
         raise ValueError(f"index {s.index} is negative")
-    if s.n < 1:
-        raise ValueError(f"n = {s.n}: a point averages at least one read")
+    if not 1 <= s.n <= MAX_READS:
+        raise ValueError(f"n = {s.n}: a point averages 1 to {MAX_READS} reads")
+    if not s.trajectory.strip() or len(s.trajectory) > 200:
+        raise ValueError("trajectory: a name of 1 to 200 characters expected")
     groups = {
-        "time_s": (s.time_s,),
         "cmd_*_mm": s.cmd,
         "enc_*_mm": s.enc or (),
         "u/v/w_mm": s.s,
         "*_sd_mm": s.s_sd or (),
     }
+    if not math.isfinite(s.time_s):
+        raise ValueError("time_s: a value that is not a finite number")
+    if not 0 <= s.time_s <= MAX_TIME_S:
+        raise ValueError(f"time_s = {s.time_s!r}: seconds since the run's start, 0 to a year")
     for name, values in groups.items():
         if not all(math.isfinite(v) for v in values):
             raise ValueError(f"{name}: a value that is not a finite number")
+        big = next((v for v in values if abs(v) > MAX_LENGTH_MM), None)
+        if big is not None:
+            raise ValueError(
+                f"{name}: {big!r} mm is beyond ±{MAX_LENGTH_MM:g} mm, no stage position "
+                "or sensor reading"
+            )
     if s.s_sd is not None and min(s.s_sd) < 0:
         raise ValueError("*_sd_mm: a negative standard deviation")
 
@@ -408,14 +450,35 @@ def complete_rows_text(path: Path) -> str:
     return "".join(s.row() for s in read_samples(path))
 
 
-def to_trajectories(samples: list[Sample]) -> list[TrajectorySamples]:
-    """Group rows by trajectory, in order of first appearance, in the order taken:
-    the way out by index, then the way back (pass 1) by descending index."""
+def to_trajectories(
+    samples: list[Sample], order: Sequence[str] | None = None
+) -> list[TrajectorySamples]:
+    """Group rows by trajectory, each in the order taken: the way out by index,
+    then the way back (pass 1) by descending index.
+
+    Trajectories come in ``order`` (the campaign's: pairs are named by it,
+    docs/reference.md §3) when given; otherwise in the order they were
+    acquired (each one's earliest ``time_s``), never in the order the file's
+    rows happen to be in: shuffled rows must not rename a pair ``yx``.
+    Names in ``order`` without rows are left out.
+    """
     groups: dict[str, list[Sample]] = {}
     for s in samples:
         groups.setdefault(s.trajectory, []).append(s)
+    if order is not None:
+        unknown = [name for name in groups if name not in order]
+        if unknown:
+            raise UserInputError(
+                f"samples of trajectory {unknown[0]!r}, which the campaign does not have "
+                f"(its trajectories: {', '.join(order)})"
+            )
+        names = [name for name in order if name in groups]
+    else:
+        first = {name: min(r.time_s for r in rows) for name, rows in groups.items()}
+        names = sorted(groups, key=lambda name: first[name])  # stable: ties keep file order
     out: list[TrajectorySamples] = []
-    for name, rows in groups.items():
+    for name in names:
+        rows = groups[name]
         rows = sorted(rows, key=lambda r: (r.pass_, -r.index if r.pass_ else r.index))
         has_enc = all(r.enc is not None for r in rows)
         has_sd = all(r.s_sd is not None for r in rows)
@@ -435,19 +498,141 @@ def to_trajectories(samples: list[Sample]) -> list[TrajectorySamples]:
     return out
 
 
-def read_events(path: Path) -> list[dict]:
-    """events.jsonl; a torn last line is ignored."""
+def read_events(path: Path, skipped: list[int] | None = None) -> list[dict[str, Any]]:
+    """events.jsonl's events (JSON objects), read bounded; a torn last line is ignored.
+
+    A line that is not a JSON object (a hand edit, a foreign tool) is not an
+    event: it is left out, and its line number appended to ``skipped`` when
+    given, so that a caller can say so. A missing file has no events.
+    """
     out: list[dict[str, Any]] = []
-    if not path.exists():
+    if not safe_exists(path):
         return out
-    text = path.read_text(encoding="utf-8", errors="replace")
+    text = read_text(path, "events", errors="replace")
     lines = text.split("\n")
     if not text.endswith("\n"):
         lines = lines[:-1]
-    for line in lines:
-        if line.strip():
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue
+    for lineno, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            event = json.loads(line)
+        except (json.JSONDecodeError, RecursionError):
+            event = None
+        if isinstance(event, dict):
+            out.append(event)
+        elif skipped is not None:
+            skipped.append(lineno)
     return out
+
+
+def _is_number(v: Any) -> bool:
+    # null stands for a NaN the writer could not put in JSON (dumps_json)
+    return v is None or (isinstance(v, int | float) and not isinstance(v, bool))
+
+
+def _is_vector(v: Any, n: int = 3) -> bool:
+    return isinstance(v, list) and len(v) == n and all(_is_number(x) for x in v)
+
+
+def results_problems(doc: Any) -> list[str]:
+    """What in a results document (results.json) has the wrong shape for its readers.
+
+    Checks the parts docs/reference.md §5 names and the report, ``export`` and
+    ``compensate`` read: ``lines`` (each a mapping with its vectors and
+    numbers), ``angles`` (each a mapping of numbers and a verdict),
+    ``compensation``, ``run``, ``calibration.scale_factors``. Each problem
+    names the field; an empty list is a document they can read.
+    """
+    if not isinstance(doc, dict):
+        return ["not a JSON object"]
+    out: list[str] = []
+    lines = doc.get("lines", {})
+    if not isinstance(lines, dict):
+        out.append("lines: a mapping of line name to line expected")
+        lines = {}
+    for name, line in lines.items():
+        where = f"lines.{name}"
+        if not isinstance(line, dict):
+            out.append(f"{where}: a mapping expected")
+            continue
+        for key in ("point_mm", "direction", "stage_direction"):
+            if key in line and line[key] is not None and not _is_vector(line[key]):
+                out.append(f"{where}.{key}: three numbers expected")
+        for key in ("rms_residual_mm", "reversal_mm"):
+            if key in line and not _is_number(line[key]):
+                out.append(f"{where}.{key}: a number expected")
+        for key in ("points", "used"):
+            if key in line and not (isinstance(line[key], int) and not isinstance(line[key], bool)):
+                out.append(f"{where}.{key}: a whole number expected")
+        rejected = line.get("rejected", [])
+        if not isinstance(rejected, list) or not all(
+            isinstance(i, int) and not isinstance(i, bool) for i in rejected
+        ):
+            out.append(f"{where}.rejected: a list of point indices expected")
+        st = line.get("straightness_mm")
+        if st is not None and not (
+            isinstance(st, dict) and all(_is_number(st.get(k)) for k in ("lsq", "min_zone"))
+        ):
+            out.append(f"{where}.straightness_mm: lsq and min_zone numbers expected")
+    angles = doc.get("angles", {})
+    if not isinstance(angles, dict):
+        out.append("angles: a mapping of pair name to angle expected")
+        angles = {}
+    numbers = ("angle_deg", "deviation_deg", "deviation_urad", "deviation_arcsec")
+    for pair, rec in angles.items():
+        where = f"angles.{pair}"
+        if not isinstance(rec, dict):
+            out.append(f"{where}: a mapping expected")
+            continue
+        for key in (*numbers, "u_deg", "U_deg", "k"):
+            if key in rec and not _is_number(rec[key]):
+                out.append(f"{where}.{key}: a number expected")
+        if "verdict" in rec and not isinstance(rec["verdict"], str):
+            out.append(f"{where}.verdict: a word expected")
+    if "threshold_deg" in doc and not _is_number(doc["threshold_deg"]):
+        out.append("threshold_deg: a number expected")
+    comp = doc.get("compensation")
+    if comp is not None:
+        if not isinstance(comp, dict):
+            out.append("compensation: a mapping expected")
+        else:
+            for key in ("axes", "matrix"):
+                m = comp.get(key)
+                if m is not None and not (
+                    isinstance(m, list) and len(m) == 3 and all(_is_vector(r) for r in m)
+                ):
+                    out.append(f"compensation.{key}: a 3×3 matrix of numbers expected")
+            if "reason" in comp and not isinstance(comp["reason"], str | None):
+                out.append("compensation.reason: a sentence expected")
+    run = doc.get("run")
+    if run is not None and not (
+        isinstance(run, dict) and all(isinstance(run.get(k, ""), str) for k in ("name", "dir"))
+    ):
+        out.append("run: a mapping with name and dir expected")
+    cal = doc.get("calibration")
+    if cal is not None:
+        k = cal.get("scale_factors") if isinstance(cal, dict) else cal
+        if not isinstance(cal, dict) or (
+            k is not None and not (isinstance(k, dict) and all(_is_number(k.get(c)) for c in "uvw"))
+        ):
+            out.append("calibration.scale_factors: u, v and w numbers expected")
+    return out
+
+
+def read_results(path: Path) -> dict[str, Any]:
+    """A results.json read bounded and checked (:func:`results_problems`); anything
+    else is a :class:`~orthod.errors.UserInputError` naming the file and field."""
+    text = read_text(path, "results")
+    try:
+        doc = json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise UserInputError(
+            f"{path}: not a readable results document (JSON: {exc}); a truncated file?"
+        ) from None
+    problems = results_problems(doc)
+    if problems:
+        more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
+        raise UserInputError(f"{path}: " + "; ".join(problems[:3]) + more)
+    assert isinstance(doc, dict)
+    return doc

@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from drivers.analog import check_model, preset_scale, reading_resolution_mm
+from drivers.analog import check_input_range_v, check_model, preset_scale, reading_resolution_mm
 from drivers.config import check_travel
 from sim_backends.wire.faults import WireFaults
 
@@ -95,6 +95,9 @@ class SimSensorsConfig(_Strict):
     )
 
     _model = field_validator("model")(classmethod(lambda cls, v: check_model(v)))
+    _input_range = field_validator("input_range_v")(
+        classmethod(lambda cls, v: check_input_range_v(v))
+    )
 
     @property
     def drift_rates_mm_per_min(self) -> tuple[float, float, float]:

@@ -17,13 +17,14 @@ from typing import Any
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel
 
-from orthod.config import AnalysisConfig, BenchConfig, read_yaml, validation_problems
+from orthod.config import AnalysisConfig, BenchConfig, read_yaml
 from orthod.errors import ConfigError, UserInputError
 from orthod.estimate.analysis import RESULTS_SCHEMA, TrajectorySamples, analyze
 from orthod.estimate.lines import MIN_POINTS
-from orthod.store import campaign_text, read_samples, to_trajectories
+from orthod.settings_files import validate_section
+from orthod.store import RowCheck, Sample, campaign_text, read_samples, to_trajectories
 
 CAMPAIGN_FILE = "campaign.yaml"
 APPLIED_FILE = "compensation_applied.json"
@@ -60,12 +61,7 @@ def _section(
     """``data[key]`` validated as ``model`` (None if absent); errors name ``key.field``."""
     if data.get(key) is None:
         return None
-    try:
-        return model.model_validate(data[key])
-    except ValidationError as exc:
-        raise ConfigError(
-            str(path), validation_problems(exc, data[key], lines, prefix=(key,))
-        ) from None
+    return validate_section(model, data[key], path, lines, prefix=(key,))
 
 
 def read_applied(run_dir: Path) -> dict[str, Any] | None:
@@ -90,12 +86,46 @@ def analyze_run_dir(run_dir: Path, analysis: AnalysisConfig | None = None) -> di
         analysis = _section(AnalysisConfig, "analysis", data, lines, path)
     bench = _section(BenchConfig, "bench", data, lines, path)
     resolution = bench.sensor_resolution_mm() if bench is not None else 0.0
-    trajs = to_trajectories(read_samples(run_dir / "samples.csv"))
+    check = readings_in_range(bench) if bench is not None else None
+    order = campaign_order(data)
+    trajs = to_trajectories(read_samples(run_dir / "samples.csv", check), order)
     results = analyze_partial(trajs, analysis, resolution)
     applied = read_applied(run_dir)
     if applied is not None:
         results["compensation_applied"] = applied
     return results
+
+
+def readings_in_range(bench: BenchConfig) -> RowCheck:
+    """A row check refusing readings no sensor of ``bench`` can give (a gross error
+    of a hand edit, a unit mix-up): the estimator is never given them."""
+    ranges = bench.sensor_reading_ranges_mm()
+
+    def check(sample: Sample) -> str | None:
+        for sensor, column, value in zip("abc", "uvw", sample.s, strict=True):
+            if column not in ranges:
+                continue
+            lo, hi = ranges[column]
+            if not lo <= value <= hi:
+                return (
+                    f"{column}_mm = {value:.6g} mm is outside what sensor {sensor} can read "
+                    f"({lo:.4g} to {hi:.4g} mm, the bench in {CAMPAIGN_FILE}): correct or "
+                    "delete the row"
+                )
+        return None
+
+    return check
+
+
+def campaign_order(data: dict[str, Any]) -> list[str] | None:
+    """The trajectory names of a stored campaign, in its order (None if it lists none)."""
+    trajs = data.get("trajectories")
+    if not isinstance(trajs, list):
+        return None
+    names = [t.get("name") for t in trajs if isinstance(t, dict)]
+    if not names or not all(isinstance(n, str) for n in names):
+        return None
+    return names
 
 
 def analyze_partial(

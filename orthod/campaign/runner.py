@@ -6,7 +6,6 @@ directory and the same results.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -235,14 +234,8 @@ def _out_of_range_message(
 def _lost_in_events(store: RunStore) -> bool:
     """Whether the run's own events say the stage position was lost and not re-homed since."""
     lost = False
-    path = store.path / "events.jsonl"
-    if not path.exists():
-        return False
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            kind = json.loads(line).get("event")
-        except (ValueError, AttributeError):
-            continue  # a torn last line
+    for event in read_events(store.events_path):
+        kind = event.get("event")
         if kind == "position_lost":
             lost = True
         elif kind == "homed":
@@ -317,6 +310,7 @@ def _open_store(
     resume_dir: Path | None,
     output_dir: Path | None,
     run_dir: Path | None,
+    plan: Plan,
 ) -> tuple[RunStore, set[tuple[str, int, int]], float]:
     """The run's store: the resumed directory (its points done and the bench time it
     reached), the caller's reserved ``run_dir``, or a new directory under the output."""
@@ -332,6 +326,20 @@ def _open_store(
             raise UserInputError(
                 f"--resume {resume_dir}: the campaign differs from the run's own campaign.yaml"
             )
+        planned = {p.key for t in plan.trajectories for p in (*t.points, *t.returns)}
+
+        def in_plan(sample: Sample) -> str | None:
+            if sample.key in planned:
+                return None
+            # adopting it would analyse a point the campaign never asked for
+            return (
+                f"point (trajectory {sample.trajectory!r}, index {sample.index}, pass "
+                f"{sample.pass_}) is not in the campaign's plan: --resume continues only "
+                "the points the campaign plans; restore the run's samples.csv"
+            )
+
+        # checked before the store truncates anything: a refused resume changes no file
+        read_samples(resume_dir / "samples.csv", in_plan)
         store = RunStore(resume_dir)
         store.open(truncate_to_rows=0)
         rows = read_samples(store.samples_path)
@@ -384,7 +392,12 @@ def execute(
         )
     try:
         store, done, time_offset_s = _open_store(
-            loaded, resolved, resume_dir=resume_dir, output_dir=output_dir, run_dir=run_dir
+            loaded,
+            resolved,
+            resume_dir=resume_dir,
+            output_dir=output_dir,
+            run_dir=run_dir,
+            plan=plan,
         )
         if compensation is not None and resume_dir is None:
             atomic_write_text(
@@ -469,7 +482,10 @@ def execute(
         if status == "completed":
             try:
                 results = analyze(
-                    to_trajectories(read_samples(store.samples_path)),
+                    to_trajectories(
+                        read_samples(store.samples_path),
+                        [t.name for t in campaign.trajectories],
+                    ),
                     campaign.analysis,
                     resolution_mm=bench.sensor_resolution_mm,
                 )

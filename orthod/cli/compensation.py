@@ -36,6 +36,10 @@ def _triple(text: str, option: str) -> tuple[float, float, float]:
     return values
 
 
+#: the finest chord tolerance of a linearised arc, mm (1 nm: far below any step)
+MIN_TOLERANCE_MM = 1e-6
+
+
 def compensate(
     run_dir: Annotated[Path, typer.Argument(help="run directory whose results.json holds C")],
     program: Annotated[Path, typer.Argument(help="G-code program to rewrite")],
@@ -49,17 +53,42 @@ def compensate(
         str | None,
         typer.Option("--origin", help="X,Y,Z (mm, machine) that stays fixed; default machine zero"),
     ] = None,
+    bench: Annotated[
+        Path | None,
+        typer.Option(
+            "--bench",
+            help="bench file whose travel the output is checked against (default: the "
+            "bench in the run's campaign.yaml)",
+        ),
+    ] = None,
 ) -> None:
     """Rewrite a G-code program so the tool follows the programmed path in O-XGH."""
+    import dataclasses
     import sys
 
     from orthod.machine.gcode import rewrite_file
-    from orthod.machine.transform import load_compensation
+    from orthod.machine.transform import bench_travel_of_run, load_compensation
 
     comp = load_compensation(run_dir)
     o = _triple(origin, "--origin") if origin is not None else (0.0, 0.0, 0.0)
-    if not (tolerance_mm > 0 and tolerance_mm < 1.0):
-        raise UserInputError(f"--tolerance-mm: {tolerance_mm:g} must be in (0, 1) mm")
+    if not (MIN_TOLERANCE_MM <= tolerance_mm < 1.0):
+        raise UserInputError(
+            f"--tolerance-mm: {tolerance_mm:g} must be in [{MIN_TOLERANCE_MM:g}, 1) mm "
+            "(below a nanometre no controller can follow it)"
+        )
+    if bench is not None:
+        from orthod.config import load_bench
+
+        cfg = load_bench(bench)
+        comp = dataclasses.replace(comp, travel_mm=dict(cfg.travel_mm), bench=cfg.name)
+    elif comp.travel_mm is None:
+        # never rewrite without the travel check: an output point outside the
+        # stage's travel must be refused, not sent to the machine
+        _, _, why = bench_travel_of_run(comp.source.parent)
+        raise UserInputError(
+            f"{run_dir}: the travel of the run's bench is unknown ({why}); give the bench "
+            "the program will run on with --bench BENCH.yaml"
+        )
     stats = rewrite_file(
         comp, program, output, tolerance_mm=tolerance_mm, origin_mm=o, progress=sys.stderr
     )

@@ -59,6 +59,12 @@ def simbench(
     """Serve a simulated bench's devices over their real protocols on 127.0.0.1."""
     from sim_backends.wire.bench import WireBench, WireOptions
 
+    parent = write_bench.parent
+    if not parent.is_dir():
+        # said before anything listens: a bench file nobody can find helps no one
+        raise UserInputError(
+            f"--write-bench {write_bench}: the directory {parent} does not exist; make it first"
+        )
     cfg = load_bench(bench_sim)
     if cfg.sim is None:
         raise UserInputError(
@@ -86,7 +92,12 @@ def simbench(
             raise UserInputError(f"--port-base {port_base}: {exc}") from None
         bench = wire.bench_dict()
         BenchConfig.model_validate(bench)  # what we hand out must load
-        atomic_write_text(write_bench, bench_yaml(bench, bench_sim))
+        try:
+            atomic_write_text(write_bench, bench_yaml(bench, bench_sim))
+        except OSError as exc:
+            raise UserInputError(
+                f"--write-bench {write_bench}: cannot write it: {exc.strerror or exc}"
+            ) from None
         for bus, url in wire.urls.items():
             typer.echo(f"{bus:<7} {url}")
         typer.echo(f"bench   {write_bench}")

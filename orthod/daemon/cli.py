@@ -77,6 +77,10 @@ def serve(
     ] = None,
 ) -> None:
     """Own a bench and serve its HTTP JSON API (docs/reference.md §8; docs at /docs)."""
+    from orthod.errors import UserInputError
+
+    if not 0 <= port <= 65535:
+        raise UserInputError(f"--port {port}: a TCP port is 0 to 65535")
     options = ServeOptions(
         bench_file=bench,
         host=host,
@@ -101,12 +105,10 @@ def submit(
     token_file: TokenFileOpt = None,
 ) -> None:
     """Submit a campaign to the daemon; prints the run id."""
-    from orthod.errors import UserInputError
 
-    try:
-        body = campaign.read_bytes()
-    except OSError as exc:
-        raise UserInputError(f"{campaign}: cannot read: {exc}") from None
+    from orthod.safe_read import read_bytes
+
+    body = read_bytes(campaign, "settings")  # bounded: a FIFO is refused, not waited on
     ctype = "application/json" if campaign.suffix.lower() == ".json" else "application/yaml"
     client = _client(server, token_file)
     code, doc = client.request("POST", "/v1/runs", body=body, content_type=ctype)

@@ -21,6 +21,23 @@ class DaemonUnreachable(OrthodError):
     exit_code = 1
 
 
+def check_server_url(server: str) -> None:
+    """Refuse (exit 2) a --server that is not an http(s) URL with a host."""
+    from urllib.parse import urlsplit
+
+    from orthod.errors import UserInputError
+
+    try:
+        parts = urlsplit(server)
+        _ = parts.port  # ValueError for a port that is no number or beyond 65535
+    except ValueError as exc:
+        raise UserInputError(f"--server {server!r}: not a URL ({exc})") from None
+    if parts.scheme not in ("http", "https") or not parts.hostname:
+        raise UserInputError(
+            f"--server {server!r}: not an http:// URL with a host (e.g. {DEFAULT_SERVER})"
+        )
+
+
 def default_server() -> str:
     return os.environ.get(SERVER_ENV, "") or DEFAULT_SERVER
 
@@ -29,6 +46,7 @@ class DaemonClient:
     """Calls of one daemon; every call returns (HTTP status, decoded JSON or text)."""
 
     def __init__(self, server: str, token: str | None = None, timeout_s: float = 30.0) -> None:
+        check_server_url(server)
         self.server = server.rstrip("/")
         self.token = token
         self.timeout_s = timeout_s

@@ -129,10 +129,12 @@ def read_token(token_file: Path | None, env: Mapping[str, str] | None = None) ->
     """The token from ``--token-file`` (stripped) or ``ORTHOD_TOKEN``; None if neither."""
     environ: Mapping[str, str] = os.environ if env is None else env
     if token_file is not None:
+        from orthod.safe_read import UnreadableFile, read_text
+
         try:
-            token = Path(token_file).read_text(encoding="utf-8").strip()
-        except OSError as exc:
-            raise UserInputError(f"--token-file {token_file}: cannot read: {exc}") from None
+            token = read_text(token_file, "record").strip()
+        except UnreadableFile as exc:
+            raise UserInputError(f"--token-file {exc}") from None
         if not token:
             raise UserInputError(f"--token-file {token_file}: the file is empty")
         mode = Path(token_file).stat().st_mode
@@ -146,6 +148,19 @@ def read_token(token_file: Path | None, env: Mapping[str, str] | None = None) ->
         return token
     token = environ.get(TOKEN_ENV, "").strip()
     return token or None
+
+
+def check_runs_dir(runs_dir: Path) -> None:
+    """Make ``--runs-dir`` (exit 2 if it cannot be a directory), before the bench opens."""
+    try:
+        runs_dir.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise UserInputError(f"--runs-dir {runs_dir}: a file, not a directory") from None
+    except (OSError, ValueError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise UserInputError(f"--runs-dir {runs_dir}: cannot make the directory: {why}") from None
+    if not runs_dir.is_dir():
+        raise UserInputError(f"--runs-dir {runs_dir}: not a directory")
 
 
 def check_bind(host: str, token: str | None) -> None:
@@ -186,6 +201,7 @@ def build(options: ServeOptions) -> tuple[Daemon, _Server]:
     if options.campaigns_dir is not None and not Path(options.campaigns_dir).is_dir():
         raise UserInputError(f"--campaigns-dir {options.campaigns_dir}: no such directory")
     check_allowed_hosts(options.allowed_hosts)
+    check_runs_dir(Path(options.runs_dir))
     cfg: BenchConfig = load_bench(options.bench_file)
     # one owner per bench: not while an `orthod run` (or another daemon) drives it
     bench_lock = lock_bench(cfg.name, bench_keys(cfg, Path(options.bench_file), None))

@@ -62,22 +62,31 @@ class ArtifactConfig(_Strict):
     """Type-B inputs from the gauge block's calibration certificate."""
 
     face_squareness_deg: float = Field(
-        0.0, ge=0, description="standard uncertainty of the squareness of its faces, deg"
+        0.0,
+        ge=0,
+        le=10.0,
+        description="standard uncertainty of the squareness of its faces, deg",
     )
 
 
 class SensorBudgetConfig(_Strict):
     """Type-B inputs of the sensors (defaults zero)."""
 
-    scale_rel: float = Field(0.0, ge=0, description="relative standard uncertainty of scale")
-    linearity_mm: float = Field(0.0, ge=0, description="standard uncertainty of linearity, mm")
+    # bounded: the budget squares them (1e300² overflows), and beyond these no
+    # sensor measures anything
+    scale_rel: float = Field(
+        0.0, ge=0, le=1.0, description="relative standard uncertainty of scale"
+    )
+    linearity_mm: float = Field(
+        0.0, ge=0, le=100.0, description="standard uncertainty of linearity, mm"
+    )
 
 
 class EncoderBudgetConfig(_Strict):
     """Type-B inputs of the encoders (default zero)."""
 
     resolution_mm: float = Field(
-        0.0, ge=0, description="quantisation step of the encoder readings, mm (uniform)"
+        0.0, ge=0, le=10.0, description="quantisation step of the encoder readings, mm (uniform)"
     )
 
 

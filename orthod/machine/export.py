@@ -183,10 +183,19 @@ def matrix(comp: RunCompensation) -> str:
     return json.dumps(doc, indent=2, ensure_ascii=False) + "\n"
 
 
+#: the side of the virtual square an export may use, mm
+SQUARE_MM_RANGE = (1.0, 10_000.0)
+
+
 def export_text(comp: RunCompensation, fmt: str, square_mm: float = 100.0) -> str:
     """The text ``orthod export`` prints for one format."""
-    if not (np.isfinite(square_mm) and square_mm > 0):
-        raise UserInputError(f"--square-mm: {square_mm:g} is not a positive length (mm)")
+    # the lengths are printed to a fixed number of decimals: a square of 1e-320 mm
+    # (or 1e300) leaves no digits of the skew in them, or overflows the arithmetic
+    if not (np.isfinite(square_mm) and SQUARE_MM_RANGE[0] <= square_mm <= SQUARE_MM_RANGE[1]):
+        raise UserInputError(
+            f"--square-mm: {square_mm:g} is not a side of {SQUARE_MM_RANGE[0]:g} to "
+            f"{SQUARE_MM_RANGE[1]:g} mm"
+        )
     if fmt == "klipper":
         return klipper(comp, square_mm)
     if fmt == "marlin":

@@ -47,7 +47,7 @@ from __future__ import annotations
 import os
 import sys
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import IO
 
@@ -55,6 +55,7 @@ from orthod.errors import UserInputError
 from orthod.machine.gcode_rewriter import GcodeRefused, Rewriter, RewriteStats
 from orthod.machine.gcode_syntax import split_comments
 from orthod.machine.transform import RunCompensation
+from orthod.safe_read import open_text
 
 __all__ = [
     "GcodeRefused",
@@ -101,6 +102,27 @@ def rewrite_stream(
     return stats
 
 
+#: the longest line a program may have, characters (controllers take 80 to 256)
+MAX_LINE_CHARS = 64 * 1024
+
+
+def bounded_lines(src: IO[str], source: str) -> Iterator[str]:
+    """The lines of ``src``, each read with a bound: a file of one endless line
+    (no newline in a gigabyte) is refused at :data:`MAX_LINE_CHARS`, not loaded."""
+    number = 0
+    while True:
+        line = src.readline(MAX_LINE_CHARS + 1)
+        if not line:
+            return
+        number += 1
+        if len(line) > MAX_LINE_CHARS:
+            raise UserInputError(
+                f"{source}:{number}: a line of more than {MAX_LINE_CHARS} characters: "
+                "not a G-code program"
+            )
+        yield line
+
+
 def rewrite_file(
     comp: RunCompensation,
     program: Path,
@@ -113,25 +135,27 @@ def rewrite_file(
     """Rewrite ``program`` into ``output`` (atomically: a temp file renamed at the
     end, nothing left on refusal) or stdout."""
     program = Path(program)
-    try:
-        src = program.open("r", encoding="utf-8", errors="strict", newline="")
-        size = program.stat().st_size
-    except OSError as exc:
-        raise UserInputError(f"{program}: cannot read the program: {exc.strerror}") from None
+    # bounded: a FIFO or a device is refused, not waited on or read forever
+    src, size = open_text(program, "program")
     rewriter = Rewriter(comp, tolerance_mm=tolerance_mm, origin_mm=origin_mm, source=str(program))
     big = size > 20_000_000
+    lines = bounded_lines(src, str(program))
     with src:
         try:
             if output is None:
                 return rewrite_stream(
-                    rewriter, src, sys.stdout, total_bytes=size, progress=progress if big else None
+                    rewriter,
+                    lines,
+                    sys.stdout,
+                    total_bytes=size,
+                    progress=progress if big else None,
                 )
             output = Path(output)
             tmp = output.with_name(f".{output.name}.{os.getpid()}.tmp")
             try:
                 with tmp.open("w", encoding="utf-8", newline="\n") as dst:
                     stats = rewrite_stream(
-                        rewriter, src, dst, total_bytes=size, progress=progress if big else None
+                        rewriter, lines, dst, total_bytes=size, progress=progress if big else None
                     )
                 os.replace(tmp, output)
             except OSError as exc:

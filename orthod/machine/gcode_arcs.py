@@ -13,6 +13,11 @@ import math
 
 import numpy as np
 
+#: chords of one arc: a million lines of output per arc line is no program
+MAX_CHORDS = 1_000_000
+#: turns (P) of one helical arc
+MAX_TURNS = 10_000
+
 
 class ArcError(ValueError):
     """An arc that cannot be drawn (its reason is the message)."""
@@ -83,13 +88,23 @@ def arc_points(
             sweep = 2 * math.pi
     if turns < 1 or not float(turns).is_integer():
         raise ArcError("P (turns) of an arc must be a whole number ≥ 1")
+    if turns > MAX_TURNS:
+        raise ArcError(f"P {turns:g}: more than {MAX_TURNS} turns in one arc")
     sweep += math.copysign(2 * math.pi * (turns - 1), sweep)
     rmax = max(r0, r1)
     if rmax <= chord_tol_mm:
         n = 1
     else:
         step = 2 * math.acos(1 - chord_tol_mm / rmax)
-        n = max(1, math.ceil(abs(sweep) / step))
+        chords = abs(sweep) / step if step > 0 else math.inf
+        if not chords <= MAX_CHORDS:
+            # the output would be this many lines: an arc of a huge radius (I1e11) or
+            # a tolerance finer than the arithmetic (1e-300) is refused, not written
+            raise ArcError(
+                f"the arc (radius {rmax:.6g} mm) needs more than {MAX_CHORDS} chords at "
+                f"{chord_tol_mm:g} mm: a larger --tolerance-mm, or check I, J, K, R and P"
+            )
+        n = max(1, math.ceil(chords))
     f = np.arange(1, n + 1) / n
     phi = t0 + sweep * f
     rad = r0 + (r1 - r0) * f

@@ -18,7 +18,6 @@ angles: second order, reported by ``export`` as the residual).
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,8 +29,11 @@ import numpy as np
 import yaml
 
 from drivers.base import AXES
+from orthod import safe_read
 from orthod.errors import UserInputError
 from orthod.estimate.angles import pair_name
+from orthod.estimate.correction_matrix import MAX_CONDITION
+from orthod.store import read_results
 
 PAIRS = ("xy", "xz", "yz")
 
@@ -216,20 +218,17 @@ def load_compensation(run_dir: str | Path) -> RunCompensation:
     naming the file.
     """
     path = Path(run_dir)
-    results = path if path.is_file() else path / "results.json"
+    results = path if safe_read.is_file(path) else path / "results.json"
     run_path = results.parent
-    if not results.is_file():
-        why = "no such run directory" if not run_path.exists() else "it has no results.json"
+    if not safe_read.exists(results):
+        why = (
+            "no such run directory" if not safe_read.exists(run_path) else "it has no results.json"
+        )
         raise UserInputError(
             f"{results}: cannot load the compensation ({why}); give a run directory of a "
             "completed run"
         )
-    try:
-        doc = json.loads(results.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UserInputError(f"{results}: not a readable results document: {exc}") from None
-    if not isinstance(doc, dict):
-        raise UserInputError(f"{results}: not a results document (expected a JSON object)")
+    doc = read_results(results)  # bounded, and every field it reads has its type
     comp = doc.get("compensation")
     if not isinstance(comp, dict) or comp.get("matrix") is None:
         why = comp.get("reason", "none was computed") if isinstance(comp, dict) else "missing"
@@ -245,11 +244,23 @@ def load_compensation(run_dir: str | Path) -> RunCompensation:
             f"{results}: compensation.axes is not upper triangular with a positive diagonal "
             "(docs/reference.md §3: O-XGH shares X and the XY plane with the stage)"
         )
+    cond = float(np.linalg.cond(c))
+    if not cond <= MAX_CONDITION:
+        # a real stage's C is near the identity; 1e300 on its diagonal is no measurement
+        raise UserInputError(
+            f"{results}: compensation.matrix has condition number {cond:.3g} (more than "
+            f"{MAX_CONDITION:g}): not the compensation of a measured stage"
+        )
     if not np.allclose(m @ c, np.eye(3), atol=1e-9):
         raise UserInputError(f"{results}: compensation.matrix is not the inverse of .axes")
     run_id = (doc.get("run") or {}).get("dir") if isinstance(doc.get("run"), dict) else None
     travel, bench = _bench_travel(run_path)
-    u, big_u, k = _axis_uncertainties(doc)
+    try:
+        u, big_u, k = _axis_uncertainties(doc)
+    except (TypeError, ValueError, AttributeError) as exc:
+        raise UserInputError(
+            f"{results}: the angles' uncertainties cannot be read ({exc})"
+        ) from None
     return RunCompensation(
         run=str(run_id or run_path.name),
         source=results,
@@ -265,15 +276,32 @@ def load_compensation(run_dir: str | Path) -> RunCompensation:
 
 def _bench_travel(run_path: Path) -> tuple[dict[str, tuple[float, float]] | None, str | None]:
     """The travel of the bench the run was made on (its campaign.yaml), if recorded."""
+    travel, name, _ = bench_travel_of_run(run_path)
+    return travel, name
+
+
+def bench_travel_of_run(
+    run_path: Path,
+) -> tuple[dict[str, tuple[float, float]] | None, str | None, str]:
+    """(travel, bench name, "") of the bench a run was made on, from its campaign.yaml;
+    (None, None, why not) when it has none or it does not hold a valid bench.
+
+    The transform itself needs no travel; what checks a rewritten program against
+    the stage (``orthod compensate``) must know why it has none.
+    """
     from orthod.config import BenchConfig
 
     campaign = run_path / "campaign.yaml"
+    if not safe_read.exists(campaign):
+        return None, None, f"{campaign} is missing"
     try:
-        data = yaml.safe_load(campaign.read_text(encoding="utf-8"))
+        data = yaml.safe_load(safe_read.read_text(campaign, "settings"))
         bench = BenchConfig.model_validate(data["bench"])
-    except Exception:  # the travel is optional for the transform itself
-        return None, None
-    return dict(bench.travel_mm), bench.name
+    except safe_read.UnreadableFile as exc:
+        return None, None, str(exc)
+    except (yaml.YAMLError, TypeError, KeyError, ValueError) as exc:
+        return None, None, f"{campaign} holds no valid bench ({type(exc).__name__})"
+    return dict(bench.travel_mm), bench.name, ""
 
 
 def _axis_uncertainties(

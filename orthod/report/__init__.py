@@ -34,7 +34,7 @@ from orthod.report.run import (
     run_status,
     trajectory_groups,
 )
-from orthod.store import atomic_write_text
+from orthod.store import atomic_write_text, storage_error
 
 REPORT_NAME = "report.html"
 
@@ -47,9 +47,13 @@ def build_report(run_dir: Path) -> Path:
     """
     run = load_run(Path(run_dir))
     figs = build_figures(run)
-    write_figures(run.run_dir, figs)
     out = run.run_dir / REPORT_NAME
-    atomic_write_text(out, render_html(run, figs))
+    html = render_html(run, figs)
+    try:
+        write_figures(run.run_dir, figs)
+        atomic_write_text(out, html)
+    except OSError as exc:  # read-only, full, or a directory where report.html goes
+        raise storage_error(exc, out) from None
     return out
 
 

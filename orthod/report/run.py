@@ -13,7 +13,6 @@ samples.csv and the fitted line, with the readings divided by
 
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -27,7 +26,9 @@ from orthod.errors import OrthodError, UserInputError
 from orthod.estimate.analysis import TrajectorySamples, analyze
 from orthod.estimate.angles import included_angle_deg, pairs
 from orthod.estimate.straightness import line_deviations, plane_straightness
-from orthod.store import Sample, read_events, read_samples, to_trajectories
+from orthod.safe_read import UnreadableFile, read_text
+from orthod.safe_read import exists as safe_exists
+from orthod.store import Sample, read_events, read_results, read_samples, to_trajectories
 
 _GROUP_RE = re.compile(r"^(?P<prefix>.+?)[-_.]?(?P<axis>[xyzXYZ])$")
 
@@ -264,23 +265,23 @@ def reference_angles(
 
 
 def load_json(path: Path) -> tuple[dict | None, str]:
-    if not path.exists():
+    """The run's results.json, or (None, why) when the run wrote none.
+
+    One that is there but cannot be read, is cut short or has fields of the
+    wrong type is bad input (exit 2 naming the file and field): a report
+    built over it would show a run that did not happen.
+    """
+    if not safe_exists(path):
         return None, "no results.json: the run did not complete an analysis"
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        return None, f"results.json cannot be read: {exc}"
-    if not isinstance(data, dict):
-        return None, "results.json is not a JSON object"
-    return data, ""
+    return read_results(path), ""
 
 
 def load_campaign(path: Path) -> tuple[dict, str]:
-    if not path.exists():
+    if not safe_exists(path):
         return {}, "no campaign.yaml in the run directory"
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except (OSError, yaml.YAMLError) as exc:
+        data = yaml.safe_load(read_text(path, "settings")) or {}
+    except (UnreadableFile, yaml.YAMLError) as exc:
         return {}, f"campaign.yaml cannot be read: {exc}"
     return (data if isinstance(data, dict) else {}), ""
 
@@ -330,8 +331,16 @@ def load_run(run_dir: Path) -> RunData:
     except OrthodError as exc:
         samples = []
         notes.append(str(exc))
-    events = read_events(run_dir / "events.jsonl")
-    trajs = to_trajectories(samples)
+    skipped: list[int] = []
+    events = read_events(run_dir / "events.jsonl", skipped)
+    if skipped:
+        notes.append(
+            f"events.jsonl: {len(skipped)} line(s) that are not events ignored (line "
+            + ", ".join(str(n) for n in skipped[:5])
+            + (" …" if len(skipped) > 5 else "")
+            + ")"
+        )
+    trajs = to_trajectories(samples, _campaign_order(campaign))
     st = run_status(events, len(samples), max((s.time_s for s in samples), default=None))
 
     partial = None
@@ -364,6 +373,12 @@ def load_run(run_dir: Path) -> RunData:
         notes=notes,
         partial=partial,
     )
+
+
+def _campaign_order(campaign: dict) -> list[str] | None:
+    """The campaign's trajectory names in its order, when it lists every row's."""
+    names = [t.get("name") for t in campaign.get("trajectories") or [] if isinstance(t, dict)]
+    return [str(n) for n in names] or None
 
 
 def complete_trajectories(campaign: dict, samples: list[Sample]) -> list[str]:

@@ -35,7 +35,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, RootModel, field_validator
 
-from orthod.config import AnalysisConfig, read_yaml, validation_problems
+from orthod.config import MAX_TOTAL_POINTS, MAX_TRAJECTORIES, AnalysisConfig, read_yaml
 from orthod.errors import ConfigError
 from orthod.estimate.analysis import TrajectorySamples, analyze
 from orthod.estimate.angles import pairs
@@ -111,6 +111,9 @@ class SensitivityCase(_Strict):
     def _trajs(cls, v: dict[str, Vec3]) -> dict[str, Vec3]:
         if len(v) < 2:
             raise ValueError("at least two trajectories are needed for an angle")
+        if len(v) > MAX_TRAJECTORIES:
+            # the pairs grow as the square of the trajectories
+            raise ValueError(f"{len(v)} trajectories: at most {MAX_TRAJECTORIES} in one case")
         for t in v.values():
             _check_direction_angles(t)
         return v
@@ -128,6 +131,17 @@ class SensitivityStudy(_Strict):
     def _size(cls, v: Vec3) -> Vec3:
         if min(v) <= 0:
             raise ValueError("every side must be positive")
+        return v
+
+    @field_validator("cases")
+    @classmethod
+    def _bounded(cls, v: list[SensitivityCase]) -> list[SensitivityCase]:
+        total = sum(len(c.trajectory_direction_angles_deg) * c.points for c in v)
+        if total > MAX_TOTAL_POINTS:
+            raise ValueError(
+                f"{total} simulated points over all cases: at most {MAX_TOTAL_POINTS} "
+                "(as in a campaign)"
+            )
         return v
 
 
@@ -267,12 +281,10 @@ def load_study(path: str | Path) -> SensitivityStudy | MonteCarloStudy:
         if data.get("bench") is not None:
             base = _merge(base, _defaults_from_bench(p, data["bench"], lines))
         data = _merge(base, data)
-    from pydantic import ValidationError
+    from orthod.settings_files import validate_section
 
-    try:
-        return model.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(str(p), validation_problems(exc, data, lines)) from None
+    study: SensitivityStudy | MonteCarloStudy = validate_section(model, data, p, lines)
+    return study
 
 
 def _merge(base: dict, over: dict) -> dict:
@@ -323,7 +335,12 @@ def _named_file(study_path: Path, field: str, value: Any, line: int | None) -> P
     """The existing file the study's ``field`` (bench, campaign) names, relative to the study."""
     if not isinstance(value, str):
         raise ConfigError(str(study_path), [(field, line, f"a {field} file path")])
-    path = (study_path.parent / value).resolve()
+    try:
+        path = (study_path.parent / value).resolve()
+    except ValueError:
+        raise ConfigError(str(study_path), [(field, line, "a path with a NUL byte")]) from None
+    except (OSError, RuntimeError):
+        raise ConfigError(str(study_path), [(field, line, "a loop of symbolic links")]) from None
     if not path.exists():
         raise ConfigError(str(study_path), [(field, line, f"{field} file {path} not found")])
     return path
