@@ -125,7 +125,7 @@ def campaign_order(data: dict[str, Any]) -> list[str] | None:
     names = [t.get("name") for t in trajs if isinstance(t, dict)]
     if not names or not all(isinstance(n, str) for n in names):
         return None
-    return names
+    return [str(n) for n in names]
 
 
 def analyze_partial(
