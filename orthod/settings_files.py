@@ -170,7 +170,7 @@ def _bools_as_numbers(tp: Any, value: Any, path: tuple[Any, ...]) -> Iterator[tu
     if origin is Annotated:
         yield from _bools_as_numbers(get_args(tp)[0], value, path)
     elif origin in (Union, types.UnionType):
-        members = [a for a in get_args(tp) if a is not type(None)]
+        members = [a for a in _flat_union(tp) if a is not type(None)]
         if isinstance(value, dict):
             models = [m for m in members if isinstance(m, type) and issubclass(m, BaseModel)]
             tagged = [m for m in models if _tag_matches(m, value)]
@@ -207,6 +207,19 @@ def _bools_as_numbers(tp: Any, value: Any, path: tuple[Any, ...]) -> Iterator[tu
         value_tp = args[1] if len(args) == 2 else Any
         for key, item in value.items():
             yield from _bools_as_numbers(value_tp, item, (*path, key))
+
+
+def _flat_union(tp: Any) -> list[Any]:
+    """The members of a union, with Annotated unwrapped and nested unions flattened."""
+    out: list[Any] = []
+    for member in get_args(tp):
+        while get_origin(member) is Annotated:
+            member = get_args(member)[0]
+        if get_origin(member) in (Union, types.UnionType):
+            out.extend(_flat_union(member))
+        else:
+            out.append(member)
+    return out
 
 
 def _tag_matches(model: type[BaseModel], value: dict[Any, Any]) -> bool:
