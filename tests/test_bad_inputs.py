@@ -11,6 +11,7 @@ agree. Each case runs ``orthod`` in-process.
 from __future__ import annotations
 
 import copy
+import json
 import os
 import shutil
 from collections.abc import Callable
@@ -222,6 +223,147 @@ def _too_many_points(d: dict) -> None:
         }
         for i in range(11)
     ]
+
+
+# -- issue 23: hostile input ---------------------------------------------------------
+GCODE_HEAD = "G21 G90\nG0 X10 Y10 Z10\n"
+
+
+def fifo(*args: str) -> Callable:
+    """A named pipe (no writer: a read would block) standing for ``{fifo}`` in ARGS;
+    ``{run}`` stands for the finished run."""
+
+    def prepare(workdir: Path, run: Path) -> list[str]:
+        os.mkfifo(workdir / "pipe")
+        return [a.replace("{run}", str(run)).replace("{fifo}", "pipe") for a in args]
+
+    return prepare
+
+
+def in_run(name: str, make: Callable[[Path], object], *args: str) -> Callable:
+    """A copy of the finished run whose file ``name`` is replaced by ``make(path)``;
+    then ``orthod ARGS`` with ``{run}`` standing for the copy."""
+
+    def prepare(workdir: Path, run: Path) -> list[str]:
+        copy_dir = workdir / "run-copy"
+        shutil.copytree(run, copy_dir)
+        target = copy_dir / name
+        if target.is_dir():
+            shutil.rmtree(target)
+        elif target.exists() or target.is_symlink():
+            target.unlink()
+        make(target)
+        return [a.replace("{run}", str(copy_dir)) for a in args]
+
+    return prepare
+
+
+def results_edit(fn: Callable[[dict], object], *args: str) -> Callable:
+    """A copy of the finished run whose results.json is changed by ``fn``."""
+
+    def prepare(workdir: Path, run: Path) -> list[str]:
+        copy_dir = workdir / "run-copy"
+        shutil.copytree(run, copy_dir)
+        doc = json.loads((copy_dir / "results.json").read_text())
+        fn(doc)
+        (copy_dir / "results.json").write_text(json.dumps(doc))
+        return [a.replace("{run}", str(copy_dir)) for a in args]
+
+    return prepare
+
+
+def gcode(body: str, *extra: str) -> Callable:
+    """``orthod compensate`` of the finished run on a program with this body."""
+
+    def prepare(workdir: Path, run: Path) -> list[str]:
+        (workdir / "prog.gcode").write_text(GCODE_HEAD + body)
+        return ["compensate", str(run), "prog.gcode", *extra]
+
+    return prepare
+
+
+def with_run(*args: str) -> Callable:
+    """``orthod ARGS`` with ``{run}`` standing for the finished run."""
+    return lambda workdir, run: [a.replace("{run}", str(run)) for a in args]
+
+
+def _symlink_loop(workdir: Path, run: Path) -> list[str]:
+    os.symlink("loop-b", workdir / "loop-a")
+    os.symlink("loop-a", workdir / "loop-b")
+    return ["check", "loop-a"]
+
+
+def _bench_loop(workdir: Path, run: Path) -> list[str]:
+    os.symlink("loop-b", workdir / "loop-a")
+    os.symlink("loop-a", workdir / "loop-b")
+    data = _demo(workdir)
+    data["bench"] = "loop-a"
+    (workdir / "bad.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    return ["check", "bad.yaml"]
+
+
+def _bench_fifo(workdir: Path, run: Path) -> list[str]:
+    os.mkfifo(workdir / "bench-pipe.yaml")
+    data = _demo(workdir)
+    data["bench"] = "bench-pipe.yaml"
+    (workdir / "bad.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    return ["check", "bad.yaml"]
+
+
+def _study_fifo(workdir: Path, run: Path) -> list[str]:
+    os.mkfifo(workdir / "campaign-pipe.yaml")
+    (workdir / "study-bad.yaml").write_text("study: monte-carlo\ncampaign: campaign-pipe.yaml\n")
+    return ["simulate", "study-bad.yaml"]
+
+
+def _resume_26(workdir: Path, run: Path) -> list[str]:
+    copy_dir = workdir / "run-copy"
+    shutil.copytree(run, copy_dir)
+    lines = (copy_dir / "samples.csv").read_text().splitlines()
+    extra = lines[25].split(",")  # x's last point, index 24
+    extra[1] = "25"
+    lines.append(",".join(extra))
+    (copy_dir / "samples.csv").write_text("\n".join(lines) + "\n")
+    return ["run", "campaign-demo.yaml", "--resume", str(copy_dir)]
+
+
+def _nocampaign(workdir: Path, run: Path) -> list[str]:
+    (workdir / "bare-run").mkdir()
+    shutil.copy(run / "results.json", workdir / "bare-run" / "results.json")
+    (workdir / "prog.gcode").write_text(GCODE_HEAD + "G1 X11 F100\n")
+    return ["compensate", "bare-run", "prog.gcode"]
+
+
+def _shift_reading(mm: float) -> Callable[[Path], None]:
+    """A run copy whose samples.csv has ``mm`` added to one u reading (row 6)."""
+
+    def edit(d: Path) -> None:
+        lines = (d / "samples.csv").read_text().splitlines()
+        fields = lines[5].split(",")
+        fields[9] = repr(float(fields[9]) + mm)
+        lines[5] = ",".join(fields)
+        (d / "samples.csv").write_text("\n".join(lines) + "\n")
+
+    return edit
+
+
+def _sensitivity(n_traj: int) -> Callable:
+    def prepare(workdir: Path, run: Path) -> list[str]:
+        data = yaml.safe_load((workdir / "study-paper-tables.yaml").read_text())
+        case = data["cases"][0]
+        angles = next(iter(case["trajectory_direction_angles_deg"].values()))
+        case["trajectory_direction_angles_deg"] = {f"t{i}": angles for i in range(n_traj)}
+        (workdir / "study-bad.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+        return ["simulate", "study-bad.yaml"]
+
+    return prepare
+
+
+def _big_field(lines: list[str]) -> list[str]:
+    return cut(lines, 3, 0, "x" * (128 * 1024 + 1))
+
+
+BOOL_SAYS = "a boolean (YAML reads yes/no/on/off/true/false as one)"
 
 
 CASES: list[Case] = [
@@ -982,6 +1124,407 @@ CASES: list[Case] = [
         2,
         "unknown kind 'bogus'",
         argv("schema", "bogus"),
+    ),
+    # -- issue 23: files that are no files ---------------------------------------------
+    Case(
+        "fifo-campaign",
+        "a FIFO as the campaign",
+        "check",
+        2,
+        "is a FIFO (named pipe)",
+        fifo("check", "{fifo}"),
+    ),
+    Case(
+        "fifo-samples",
+        "a FIFO as samples.csv",
+        "analyze",
+        2,
+        "is a FIFO (named pipe)",
+        fifo("analyze", "{fifo}"),
+    ),
+    Case(
+        "fifo-analysis",
+        "a FIFO as `--analysis`",
+        "analyze",
+        2,
+        "is a FIFO (named pipe)",
+        fifo("analyze", "{run}", "--analysis", "{fifo}"),
+    ),
+    Case(
+        "fifo-gcode",
+        "a FIFO as the G-code program",
+        "compensate",
+        2,
+        "is a FIFO (named pipe)",
+        fifo("compensate", "{run}", "{fifo}"),
+    ),
+    Case(
+        "fifo-bench",
+        "a FIFO as the campaign's bench",
+        "check",
+        2,
+        "is a FIFO (named pipe)",
+        _bench_fifo,
+    ),
+    Case(
+        "fifo-study-campaign",
+        "a FIFO as a study's campaign",
+        "simulate",
+        2,
+        "is a FIFO (named pipe)",
+        _study_fifo,
+    ),
+    Case(
+        "fifo-events",
+        "a FIFO as a run's events.jsonl",
+        "report",
+        2,
+        "is a FIFO (named pipe)",
+        in_run("events.jsonl", lambda p: os.mkfifo(p), "report", "{run}"),
+    ),
+    Case(
+        "fifo-results",
+        "a FIFO as a run's results.json",
+        "export",
+        2,
+        "is a FIFO (named pipe)",
+        in_run("results.json", lambda p: os.mkfifo(p), "export", "{run}"),
+    ),
+    Case(
+        "fifo-run-campaign",
+        "a FIFO as a run's campaign.yaml",
+        "analyze",
+        2,
+        "is a FIFO (named pipe)",
+        in_run("campaign.yaml", lambda p: os.mkfifo(p), "analyze", "{run}"),
+    ),
+    Case(
+        "dev-zero-campaign",
+        "`/dev/zero` as the campaign",
+        "check",
+        2,
+        "is a character device",
+        argv("check", "/dev/zero"),
+    ),
+    Case(
+        "dev-zero-samples",
+        "`/dev/zero` as samples.csv",
+        "analyze",
+        2,
+        "is a character device",
+        argv("analyze", "/dev/zero"),
+    ),
+    Case(
+        "dev-zero-gcode",
+        "`/dev/zero` as the G-code program",
+        "compensate",
+        2,
+        "is a character device",
+        with_run("compensate", "{run}", "/dev/zero"),
+    ),
+    Case(
+        "study-many-trajectories",
+        "a sensitivity case with 40 trajectories",
+        "simulate",
+        2,
+        "at most 32 in one case",
+        _sensitivity(40),
+    ),
+    # -- issue 23: paths -----------------------------------------------------------------
+    Case(
+        "symlink-loop",
+        "a symlink loop as the campaign",
+        "check",
+        2,
+        "a loop of symbolic links",
+        _symlink_loop,
+    ),
+    Case(
+        "symlink-loop-bench",
+        "the campaign's bench a symlink loop",
+        "check",
+        2,
+        "bench: a loop of symbolic links",
+        _bench_loop,
+    ),
+    Case(
+        "nul-bench",
+        "a NUL byte in the bench path",
+        "check",
+        2,
+        "bench: a NUL character in text",
+        campaign(lambda d: d.update(bench="a\0b")),
+    ),
+    Case(
+        "nul-output-dir",
+        "a NUL byte in `output.dir`",
+        "run",
+        2,
+        "output.dir: a NUL character in text",
+        campaign(lambda d: d.update(output={"dir": "r\0uns"}), "run"),
+    ),
+    Case(
+        "serve-port",
+        "`serve --port 99999`",
+        "serve",
+        2,
+        "--port 99999: a TCP port is 0 to 65535",
+        argv("serve", "bench-sim.yaml", "--port", "99999"),
+    ),
+    Case(
+        "serve-runs-dir-file",
+        "`serve --runs-dir` a file",
+        "serve",
+        2,
+        "a file, not a directory",
+        argv("serve", "bench-sim.yaml", "--runs-dir", "campaign-demo.yaml"),
+    ),
+    Case(
+        "submit-not-a-url",
+        "`submit --server notaurl`",
+        "submit",
+        2,
+        "not an http:// URL",
+        argv("submit", "campaign-demo.yaml", "--server", "notaurl"),
+    ),
+    Case(
+        "simbench-missing-dir",
+        "`simbench --write-bench` into a missing directory",
+        "simbench",
+        2,
+        "does not exist; make it first",
+        argv("simbench", "bench-sim.yaml", "--write-bench", "nodir/bench.yaml"),
+    ),
+    Case(
+        "report-onto-directory",
+        "`report` where report.html is a directory",
+        "report",
+        1,
+        "a directory of that name is in the way",
+        in_run("report.html", lambda p: p.mkdir(), "report", "{run}"),
+    ),
+    # -- issue 23: run files -------------------------------------------------------------
+    Case(
+        "report-truncated-results",
+        "`report` of a truncated results.json",
+        "report",
+        2,
+        "not a readable results document",
+        in_run("results.json", lambda p: p.write_text('{"lines": {"x": '), "report", "{run}"),
+    ),
+    Case(
+        "results-lines-list",
+        "results.json `lines` a list (export)",
+        "export",
+        2,
+        "lines: a mapping",
+        results_edit(lambda d: d.update(lines=[1, 2]), "export", "{run}"),
+    ),
+    Case(
+        "results-u-text",
+        'results.json `angles.xy.u_deg: "abc"` (compensate)',
+        "compensate",
+        2,
+        "angles.xy.u_deg: a number expected",
+        results_edit(
+            lambda d: d["angles"]["xy"].update(u_deg="abc"),
+            "compensate",
+            "{run}",
+            "campaign-demo.yaml",
+        ),
+    ),
+    Case(
+        "results-direction-text",
+        'results.json `lines.x.stage_direction: "abc"`',
+        "export",
+        2,
+        "lines.x.stage_direction: three numbers expected",
+        results_edit(lambda d: d["lines"]["x"].update(stage_direction="abc"), "export", "{run}"),
+    ),
+    Case(
+        "results-matrix-huge",
+        "results.json C with 1e300 on its diagonal",
+        "export",
+        2,
+        "condition number",
+        results_edit(
+            lambda d: d.update(compensation={"matrix": [[1e300, 0, 0], [0, 1, 0], [0, 0, 1]]}),
+            "export",
+            "{run}",
+        ),
+    ),
+    Case(
+        "results-run-text",
+        'results.json `run: "x"` (report)',
+        "report",
+        2,
+        "run: a mapping with name and dir",
+        results_edit(lambda d: d.update(run="x"), "report", "{run}"),
+    ),
+    Case(
+        "samples-big-field",
+        "a 128 KiB field in samples.csv",
+        "analyze",
+        2,
+        "field larger than field limit",
+        samples(_big_field),
+    ),
+    Case(
+        "samples-1e300",
+        "`u_mm: 1e300` in samples.csv",
+        "analyze",
+        2,
+        "beyond ±10000 mm",
+        samples(lambda ls: cut(ls, 5, 9, "1e300")),
+    ),
+    Case(
+        "samples-out-of-range",
+        "a reading 30 mm outside sensor a's ±5 mm",
+        "analyze",
+        2,
+        "outside what sensor a can read",
+        run_dir(_shift_reading(30.0)),
+    ),
+    Case(
+        "samples-1000mm",
+        "a reading 1000 mm off in a run directory",
+        "analyze",
+        2,
+        "outside what sensor a can read",
+        run_dir(_shift_reading(1000.0)),
+    ),
+    Case(
+        "samples-unknown-trajectory",
+        "samples of a trajectory the campaign lacks",
+        "analyze",
+        2,
+        "which the campaign does not have",
+        run_dir(
+            lambda d: (d / "samples.csv").write_text(
+                (d / "samples.csv").read_text().replace("\nz,", "\nq,")
+            )
+        ),
+    ),
+    Case(
+        "resume-outside-plan",
+        "`--resume` with 26 points on a 25-point line",
+        "run",
+        2,
+        "is not in the campaign's plan",
+        _resume_26,
+    ),
+    Case(
+        "compensate-no-campaign",
+        "`compensate` of a run without its campaign.yaml",
+        "compensate",
+        2,
+        "give the bench the program will run on with --bench",
+        _nocampaign,
+    ),
+    # -- issue 23: numbers -----------------------------------------------------------------
+    Case(
+        "bool-samples-per-point",
+        "`samples_per_point: on`",
+        "check",
+        2,
+        "acquisition.samples_per_point: " + BOOL_SAYS,
+        campaign(lambda d: d["acquisition"].update(samples_per_point=True)),
+    ),
+    Case(
+        "bool-settle",
+        "`settle_s: off`",
+        "check",
+        2,
+        "acquisition.settle_s: " + BOOL_SAYS,
+        campaign(lambda d: d["acquisition"].update(settle_s=False)),
+    ),
+    Case(
+        "bool-step",
+        "`step_mm: yes`",
+        "check",
+        2,
+        "trajectories[0].step_mm: " + BOOL_SAYS,
+        campaign(lambda d: t0(d).update(step_mm=True)),
+    ),
+    Case(
+        "bool-in-vector",
+        "`start_mm: [21.4, on, 25]`",
+        "check",
+        2,
+        "trajectories[0].start_mm[1]: " + BOOL_SAYS,
+        campaign(lambda d: t0(d).update(start_mm=[21.4, True, 25])),
+    ),
+    Case(
+        "bool-sim-angle",
+        "`sim.stage.angles_deg.xy: yes`",
+        "check",
+        2,
+        "sim.stage.angles_deg.xy: " + BOOL_SAYS,
+        bench(lambda d: d["sim"]["stage"]["angles_deg"].update(xy=True)),
+    ),
+    Case(
+        "bool-sign",
+        "`sign: on` of a sensor channel",
+        "devices",
+        2,
+        "sensors.channels.a.sign: " + BOOL_SAYS,
+        hardware(lambda d: d["sensors"]["channels"]["a"].update(sign=True)),
+    ),
+    Case(
+        "bool-analysis-k",
+        "`outliers: {k: yes}`",
+        "analyze",
+        2,
+        "outliers.k: " + BOOL_SAYS,
+        analysis("outliers: {k: yes}\n"),
+    ),
+    Case(
+        "input-range-empty",
+        "`input_range_v: [0, 0]`",
+        "check",
+        2,
+        "the low end must be below the high end",
+        bench(lambda d: d["sim"]["sensors"].update(input_range_v=[0, 0])),
+    ),
+    Case(
+        "scale-rel-huge",
+        "`sensors: {scale_rel: 1e300}`",
+        "analyze",
+        2,
+        "sensors.scale_rel",
+        analysis("sensors: {scale_rel: 1e300}\n"),
+    ),
+    Case(
+        "tolerance-tiny",
+        "`--tolerance-mm 1e-300`",
+        "compensate",
+        2,
+        "--tolerance-mm: 1e-300 must be in [1e-06, 1) mm",
+        gcode("G1 X11 F100\n", "--tolerance-mm", "1e-300"),
+    ),
+    Case(
+        "arc-huge-offset",
+        "an arc with `I100000000000`",
+        "compensate",
+        2,
+        "needs more than 1000000 chords",
+        gcode("G2 X10 Y10 I100000000000 J0 F100\n"),
+    ),
+    Case(
+        "arc-huge-p",
+        "an arc with `P` 10²³ turns",
+        "compensate",
+        2,
+        "more than 10000 turns",
+        gcode("G2 X10 Y10 I1 J0 P100000000000000000000000 F100\n"),
+    ),
+    Case(
+        "square-tiny",
+        "`export --square-mm 1e-320`",
+        "export",
+        2,
+        "is not a side of 1 to 10000 mm",
+        with_run("export", "{run}", "--format", "klipper", "--square-mm", "1e-320"),
     ),
     # -- the environment (exit 1) ----------------------------------------------------
     Case(
