@@ -37,7 +37,8 @@ from orthod.daemon.guard import BODY_TIMEOUT_S, RequestGuard
 from orthod.daemon.intake import parse_campaign_body
 from orthod.daemon.page import NoStore, add_page
 from orthod.daemon.runs import RunState
-from orthod.store import read_events
+from orthod.errors import OrthodError
+from orthod.store import Sample, read_events, read_samples
 
 #: a campaign is a few kB; anything near this is not one
 MAX_BODY_BYTES = 1024 * 1024
@@ -151,6 +152,17 @@ async def _await(fut: Any, what: str) -> Any:
         raise HardwareFailed(f"{what} failed: {exc}") from None
 
 
+def _stored_samples(path: Path) -> list[Sample]:
+    """A finished run's samples for its event stream ([] when they cannot be read:
+    the stream still gives the events and the final state)."""
+    if not path.is_file():
+        return []
+    try:
+        return read_samples(path)
+    except OrthodError:
+        return []
+
+
 def create_app(
     daemon: Daemon,
     *,
@@ -238,9 +250,16 @@ def create_app(
 
         async def stream() -> AsyncIterator[str]:
             if feed is None:
-                path = daemon.run_dir(run_id) / "events.jsonl"
-                for i, ev in enumerate(await asyncio.to_thread(read_events, path), start=1):
+                run_dir = daemon.run_dir(run_id)
+                events = await asyncio.to_thread(read_events, run_dir / "events.jsonl")
+                for i, ev in enumerate(events, start=1):
                     yield FeedItem(i, str(ev.get("event", "event")), ev).encode()
+                # then every sample, as the live stream gave them (samples.csv keeps
+                # them; events.jsonl does not)
+                samples = await asyncio.to_thread(_stored_samples, run_dir / "samples.csv")
+                for j, sample in enumerate(samples, start=1):
+                    data = {"sample": sample.as_dict(), "done": j, "total": len(samples)}
+                    yield FeedItem(len(events) + j, "sample", data).encode()
                 yield FeedItem(0, "state", record).encode()
                 yield END.encode()
                 return

@@ -14,6 +14,10 @@ event loop. A run must never wait for its audience, however large or slow:
   in one chunk when it gets to run, and one that falls ``queue_limit``
   events behind (a client that does not read) is cut off with an
   ``overflow`` event instead of slowing anyone.
+
+A subscriber that arrives late gets the run so far first: every event and
+every ``sample`` (the README promises every sample), and of the
+``progress`` events only the newest, which supersedes the others.
 """
 
 from __future__ import annotations
@@ -28,8 +32,12 @@ from typing import Any
 
 from orthod.store import dumps_json
 
-#: SSE event types that are not replayed to late subscribers (one per point).
-LIVE_ONLY = frozenset({"sample", "progress"})
+#: SSE event types of which a late subscriber gets only the newest (each supersedes
+#: the one before: ``progress`` carries the counts so far)
+LATEST_ONLY = frozenset({"progress"})
+#: items kept for late subscribers: a campaign's events and its samples (at most
+#: orthod.config.MAX_TOTAL_POINTS, 100 000, of them)
+HISTORY_LIMIT = 200_000
 
 
 @dataclass(frozen=True)
@@ -105,10 +113,11 @@ class _LoopFanout:
 class EventFeed:
     """Live events of one active run, with a replayable history of its events."""
 
-    def __init__(self, *, queue_limit: int = 2000, history_limit: int = 20000) -> None:
+    def __init__(self, *, queue_limit: int = 2000, history_limit: int = HISTORY_LIMIT) -> None:
         self._lock = threading.Lock()
         self._loops: dict[asyncio.AbstractEventLoop, _LoopFanout] = {}
         self._history: list[FeedItem] = []
+        self._latest: dict[str, FeedItem] = {}  # kind → newest item of LATEST_ONLY
         self._seq = 0
         self._queue_limit = queue_limit
         self._history_limit = history_limit
@@ -121,7 +130,9 @@ class EventFeed:
                 return
             self._seq += 1
             item = FeedItem(self._seq, kind, data)
-            if kind not in LIVE_ONLY and len(self._history) < self._history_limit:
+            if kind in LATEST_ONLY:
+                self._latest[kind] = item
+            elif len(self._history) < self._history_limit:
                 self._history.append(item)
             self._queue(item)
 
@@ -147,10 +158,13 @@ class EventFeed:
     def subscribe(
         self, loop: asyncio.AbstractEventLoop
     ) -> tuple[Subscription, list[FeedItem], bool]:
-        """(subscription, history so far, closed): history and live items never overlap."""
+        """(subscription, history so far, closed): history and live items never overlap.
+
+        The history is every item so far (events and samples) in order, then the
+        newest of each :data:`LATEST_ONLY` kind."""
         sub = Subscription(loop, self._queue_limit)
         with self._lock:
-            history = list(self._history)
+            history = [*self._history, *sorted(self._latest.values(), key=lambda i: i.seq)]
             if not self.closed:
                 fan = self._loops.get(loop)
                 if fan is None:

@@ -44,7 +44,7 @@ from fastapi.responses import Response, StreamingResponse
 from drivers.base import AXES
 from orthod.campaign.live import CENTRED_FRACTION, NEAR_LIMIT_FRACTION, sensor_ranges
 from orthod.daemon.core import Daemon
-from orthod.daemon.errors import NotFound
+from orthod.daemon.errors import Conflict, Invalid, NotFound
 from orthod.daemon.intake import parse_campaign_body
 from orthod.daemon.readings import DEFAULT_HZ, MAX_HZ, ReadingsHub
 
@@ -163,6 +163,38 @@ class CampaignsDir:
         return (self.path / name).read_bytes()
 
 
+#: planned points one ``POST /v1/check`` may ask for: planning costs ~70 µs of CPU
+#: a point, so this bounds a check to under a second (a campaign of 32 × 3125
+#: points, the most a campaign file may have, took 7 s)
+MAX_CHECK_POINTS = 10_000
+
+
+def refuse_large_check(data: Any) -> None:
+    """422 for a check of more than :data:`MAX_CHECK_POINTS` points, counted from the
+    body before anything is validated or planned (each trajectory's ``points`` or
+    ``positions_mm``, times ``acquisition.passes``)."""
+    if not isinstance(data, dict) or not isinstance(data.get("trajectories"), list):
+        return  # validation says what is wrong with it
+    passes = (data.get("acquisition") or {}) if isinstance(data.get("acquisition"), dict) else {}
+    npasses = passes.get("passes", 1)
+    npasses = npasses if isinstance(npasses, int) and 1 <= npasses <= 2 else 1
+    total = 0
+    for t in data["trajectories"]:
+        if not isinstance(t, dict):
+            continue
+        n = t.get("points", 0)
+        if isinstance(t.get("positions_mm"), list):
+            n = len(t["positions_mm"])
+        if isinstance(n, int) and not isinstance(n, bool) and n > 0:
+            total += n * npasses
+    if total > MAX_CHECK_POINTS:
+        raise Invalid(
+            f"the campaign plans {total} points; POST /v1/check plans at most "
+            f"{MAX_CHECK_POINTS} per request (use `orthod check` for larger ones)",
+            problems=[{"path": "trajectories", "line": None, "reason": "too many points"}],
+        )
+
+
 def check_document(daemon: Daemon, data: Any) -> dict[str, Any]:
     """``POST /v1/check``: the plan of a submission on the daemon's bench; moves nothing.
 
@@ -177,6 +209,7 @@ def check_document(daemon: Daemon, data: Any) -> dict[str, Any]:
     # the same validation and plan as a submission, so a check that says
     # "can run" is never refused by POST /v1/runs
     data, comp = daemon.split_compensation(data)
+    refuse_large_check(data)
     sub = plan_submission(data, daemon.bench_cfg, comp.command_for if comp else None)
     campaign, plan, ignored_bench = sub.loaded.campaign, sub.plan, sub.ignored_bench
     warnings = [str(w) for w in getattr(plan, "warnings", [])]
@@ -373,6 +406,8 @@ def add_page(
     campaigns = CampaignsDir(campaigns_dir)
     files = RunFiles(daemon)
     hubs: list[ReadingsHub] = []  # made on the event loop, at the first stream
+    # one plan at a time: concurrent checks share one core instead of all of them
+    check_lock = asyncio.Lock()
 
     @app.get("/", include_in_schema=False)
     async def page() -> Response:
@@ -424,9 +459,21 @@ def add_page(
         responses={422: {"description": "bad campaign"}},
     )
     async def check(request: Request) -> dict[str, Any]:
-        """``orthod check`` of a campaign (YAML or JSON body) on this bench; moves nothing."""
+        """``orthod check`` of a campaign (YAML or JSON body) on this bench; moves nothing.
+
+        409 while a run is active (decided before the body is read or parsed: a
+        plan is CPU work that would slow the run); 422 for more than
+        ``MAX_CHECK_POINTS`` planned points; one check at a time."""
+        try:
+            daemon.refuse_if_busy()
+        except Conflict as exc:
+            raise Conflict(
+                f"{exc.detail}: POST /v1/check plans campaigns while no run is active",
+                **exc.extra,
+            ) from None
         data = await _body_data(request)
-        return await asyncio.to_thread(check_document, daemon, data)
+        async with check_lock:
+            return await asyncio.to_thread(check_document, daemon, data)
 
     @app.get("/v1/history", dependencies=read_auth)
     async def history() -> list[dict[str, Any]]:
