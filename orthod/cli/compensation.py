@@ -80,6 +80,11 @@ def compensate(
         from orthod.config import load_bench
 
         cfg = load_bench(bench)
+        if cfg.travel_mm is None:
+            raise UserInputError(
+                f"--bench {bench}: the bench gives no travel_mm; the rewritten program is "
+                "checked against it, so give stage.travel_mm"
+            )
         comp = dataclasses.replace(comp, travel_mm=dict(cfg.travel_mm), bench=cfg.name)
     elif comp.travel_mm is None:
         # never rewrite without the travel check: an output point outside the

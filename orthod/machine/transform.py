@@ -301,7 +301,10 @@ def bench_travel_of_run(
         return None, None, str(exc)
     except (yaml.YAMLError, TypeError, KeyError, ValueError) as exc:
         return None, None, f"{campaign} holds no valid bench ({type(exc).__name__})"
-    return dict(bench.travel_mm), bench.name, ""
+    travel = bench.travel_mm  # None: the controller's own box, not recorded in the file
+    if travel is None:
+        return None, bench.name, f"bench {bench.name!r} gives no travel_mm (its controller's box)"
+    return dict(travel), bench.name, ""
 
 
 def _axis_uncertainties(
