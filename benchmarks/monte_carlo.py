@@ -42,7 +42,8 @@ def main() -> None:
     args = ap.parse_args()
     trajs = campaign()
     base = analyze(trajs)
-    sd = np.array(list(base["method"]["uncertainty"]["noise_sd_mm"].values()))
+    assert base.method is not None and base.method.uncertainty.noise_sd_mm is not None
+    sd = np.array(list(base.method.uncertainty.noise_sd_mm.values()))
     sigma = np.diag(sd**2)
 
     # the synthetic truth: the fitted model (what analyze(method: monte-carlo) uses)
@@ -77,7 +78,7 @@ def main() -> None:
             for t, m in zip(trajs, models, strict=True)
         ]
         res = analyze(synth, cfg)
-        loop_angles.append([a["angle_deg"] for a in res["angles"].values()])
+        loop_angles.append([a.angle_deg for a in res.angles.values()])
     t_loop = time.perf_counter() - t0
     loop_u = np.std(np.array(loop_angles), axis=0, ddof=1)
 
@@ -90,9 +91,9 @@ def main() -> None:
     )
     print(f"speed-up: {rate_vec / rate_loop:,.0f}×")
     print("u / deg   vectorised MC   loop MC   closed form")
-    for p, pair in enumerate(base["angles"]):
+    for p, pair in enumerate(base.angles):
         print(
-            f"  {pair}    {mc.u_deg[p]:.5f}        {loop_u[p]:.5f}   {base['angles'][pair]['u_deg']:.5f}"
+            f"  {pair}    {mc.u_deg[p]:.5f}        {loop_u[p]:.5f}   {base.angles[pair].u_deg:.5f}"
         )
 
 

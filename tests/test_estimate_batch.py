@@ -50,7 +50,7 @@ def test_batch_of_one_trial_equals_the_single_analysis(method: str, calibrate: b
     worst = 0.0
     for _ in range(CASES):
         trajs = _case(rng)
-        scalar = analyze(trajs, cfg, resolution_mm=resolution)
+        scalar = analyze(trajs, cfg, resolution_mm=resolution).to_json()
         out = cfg.outliers
         batch = analyze_batch(
             [t.s[None] for t in trajs],

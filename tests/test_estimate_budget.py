@@ -30,7 +30,7 @@ def campaigns() -> list[tuple[dict, np.ndarray]]:
             s: (float(rng.uniform(-4, 4)), float(rng.uniform(-4, 4))) for s in "abc"
         }
         trajs, resolution, k_true = acquire(campaign, bench)
-        out.append((analyze(trajs, campaign.analysis, resolution_mm=resolution), k_true))
+        out.append((analyze(trajs, campaign.analysis, resolution_mm=resolution).to_json(), k_true))
     return out
 
 
@@ -92,7 +92,7 @@ def test_type_b_inputs_are_their_own_rows_and_still_add_up() -> None:
             "sensors": {"linearity_mm": 0.002, "scale_rel": 0.001},
         }
     )
-    results = analyze(trajs, cfg, resolution_mm=resolution)
+    results = analyze(trajs, cfg, resolution_mm=resolution).to_json()
     for pair, b in results["uncertainty_budget"]["pairs"].items():
         rows = {r["name"]: r for r in b["components"]}
         art = rows["artifact (gauge-block face squareness)"]
@@ -112,7 +112,7 @@ def test_straightness_on_the_simulated_bench_is_noise_limited() -> None:
     """The demo bench's axes are straight to 0.5 µm; 10 µm sensors read 11–14 µm."""
     campaign, bench = demo_configs()
     trajs, resolution, _ = acquire(campaign, bench)
-    results = analyze(trajs, campaign.analysis, resolution_mm=resolution)
+    results = analyze(trajs, campaign.analysis, resolution_mm=resolution).to_json()
     for name, line in results["lines"].items():
         su = line["straightness_u"]
         assert su["noise_limited"] is True, name
@@ -135,7 +135,7 @@ def test_a_bent_axis_is_not_noise_limited() -> None:
         stage={**_stage(), "straightness_um": 20.0, "straightness_period_mm": 6.0}
     )
     trajs, resolution, _ = acquire(campaign, bench)
-    results = analyze(trajs, campaign.analysis, resolution_mm=resolution)
+    results = analyze(trajs, campaign.analysis, resolution_mm=resolution).to_json()
     flags = [ln["straightness_u"]["noise_limited"] for ln in results["lines"].values()]
     assert flags == [False, False, False]
 
@@ -164,7 +164,9 @@ def test_noise_floor_min_zone_agrees_with_the_exact_hull() -> None:
 def test_a_two_pass_run_has_a_drift_row_and_still_adds_up() -> None:
     from test_estimate_drift import _campaign
 
-    results = analyze(_campaign(np.random.default_rng(5), drift_mm_min=(0.002, -0.001, 0.0015)))
+    results = analyze(
+        _campaign(np.random.default_rng(5), drift_mm_min=(0.002, -0.001, 0.0015))
+    ).to_json()
     assert "drift" in results
     for pair, b in results["uncertainty_budget"]["pairs"].items():
         rows = {r["name"]: r for r in b["components"]}

@@ -46,7 +46,7 @@ def test_planted_scale_factors_are_recovered_from_axis_trajectories() -> None:
 def test_planted_scale_factors_are_recovered_from_virtual_trajectories() -> None:
     dirs = [[1.0, 0.1, 0.05], [0.08, 1.0, -0.1], [0.1, -0.05, 1.0]]
     trajs, axes = _campaign(dirs)
-    res = analyze(trajs, AnalysisConfig(scale_calibration="encoder"))
+    res = analyze(trajs, AnalysisConfig(scale_calibration="encoder")).to_json()
     got = res["calibration"]["scale_factors"]
     np.testing.assert_allclose([got["u"], got["v"], got["w"]], K_TRUE, rtol=1e-6)
     # the angles of the virtual lines are then true to encoder rounding
@@ -57,8 +57,8 @@ def test_planted_scale_factors_are_recovered_from_virtual_trajectories() -> None
 
 def test_calibration_removes_the_cosine_error_of_tilted_sensors() -> None:
     trajs, _ = _campaign(np.eye(3))
-    plain = analyze(trajs, AnalysisConfig(scale_calibration="none"))
-    cal = analyze(trajs)  # auto: encoders present
+    plain = analyze(trajs, AnalysisConfig(scale_calibration="none")).to_json()
+    cal = analyze(trajs).to_json()  # auto: encoders present
     assert cal["method"]["scale_calibration"] == "encoder"
     for pair, truth in zip(("xy", "xz", "yz"), (89.4, 90.3, 88.8), strict=True):
         assert abs(cal["angles"][pair]["angle_deg"] - truth) < 1e-5
@@ -75,8 +75,8 @@ def test_encoder_mode_without_encoders_is_a_clear_error() -> None:
     trajs, _ = _campaign(np.eye(3))
     no_enc = [TrajectorySamples(t.name, t.index, t.cmd, None, t.s) for t in trajs]
     with pytest.raises(EstimationError, match="scale_calibration: encoder needs encoder"):
-        analyze(no_enc, AnalysisConfig(scale_calibration="encoder"))
-    res = analyze(no_enc)  # auto: quietly off
+        analyze(no_enc, AnalysisConfig(scale_calibration="encoder")).to_json()
+    res = analyze(no_enc).to_json()  # auto: quietly off
     assert res["method"]["scale_calibration"] == "none"
     assert "calibration" not in res
 
@@ -84,8 +84,8 @@ def test_encoder_mode_without_encoders_is_a_clear_error() -> None:
 def test_two_trajectories_cannot_calibrate_three_sensors() -> None:
     trajs, _ = _campaign(np.eye(3))
     with pytest.raises(EstimationError, match="three independent stage directions"):
-        analyze(trajs[:2], AnalysisConfig(scale_calibration="encoder"))
-    assert analyze(trajs[:2])["method"]["scale_calibration"] == "none"
+        analyze(trajs[:2], AnalysisConfig(scale_calibration="encoder")).to_json()
+    assert analyze(trajs[:2]).to_json()["method"]["scale_calibration"] == "none"
 
 
 def test_calibration_uses_only_the_points_the_rejection_kept() -> None:
@@ -93,7 +93,7 @@ def test_calibration_uses_only_the_points_the_rejection_kept() -> None:
     s = trajs[0].s.copy()
     s[5] += np.array([0.0, 0.2, 0.0])  # a gross error across the x line
     trajs[0] = TrajectorySamples("x", trajs[0].index, trajs[0].cmd, trajs[0].enc, s)
-    res = analyze(trajs)
+    res = analyze(trajs).to_json()
     assert 5 in res["lines"]["x"]["rejected"]
     got = res["calibration"]["scale_factors"]
     np.testing.assert_allclose([got["u"], got["v"], got["w"]], K_TRUE, rtol=2e-3)
@@ -111,9 +111,9 @@ def test_two_trajectories_with_jittery_encoders_skip_the_calibration() -> None:
         enc = np.round((cmd + rng.normal(0, 0.0005, cmd.shape)) / 1e-4) * 1e-4
         s = (enc - 20.0) * 1.001 + rng.normal(0, 0.002, cmd.shape)
         trajs.append(TrajectorySamples(name=name, index=idx, cmd=cmd, enc=enc, s=s))
-    res = analyze(trajs)
+    res = analyze(trajs).to_json()
     assert res["method"]["scale_calibration"] == "none"
     assert "span 2" in res["method"]["scale_calibration_note"]
     assert abs(res["angles"]["xy"]["angle_deg"] - 90.0) < 4 * res["angles"]["xy"]["u_deg"]
     with pytest.raises(EstimationError, match="three independent stage directions"):
-        analyze(trajs, AnalysisConfig(scale_calibration="encoder"))
+        analyze(trajs, AnalysisConfig(scale_calibration="encoder")).to_json()

@@ -65,7 +65,7 @@ def _campaign(
 
 def test_drift_rates_are_recovered_within_their_uncertainty() -> None:
     rate = (0.004, -0.003, 0.002)  # mm/min
-    res = analyze(_campaign(np.random.default_rng(3), drift_mm_min=rate))
+    res = analyze(_campaign(np.random.default_rng(3), drift_mm_min=rate)).to_json()
     assert res["method"]["drift"] == {
         "mode": "auto",
         "passes": 2,
@@ -104,7 +104,7 @@ def test_reversal_is_reported_along_each_line_after_drift_removal() -> None:
     rev = (0.004, -0.002, 0.0)
     res = analyze(
         _campaign(np.random.default_rng(5), drift_mm_min=(0.002, 0.002, -0.002), reversal_mm=rev)
-    )
+    ).to_json()
     for name, truth in zip("xyz", rev, strict=True):
         line = res["lines"][name]
         assert line["points"] == 50 and line["passes"] == 2
@@ -116,7 +116,7 @@ def test_reversal_is_reported_along_each_line_after_drift_removal() -> None:
 def test_a_reversal_left_out_of_the_model_would_pass_for_drift() -> None:
     """Why the reversal is a parameter: the return pass is later in time."""
     trajs = _campaign(np.random.default_rng(9), reversal_mm=(0.01, 0.01, 0.01), noise=0.0005)
-    res = analyze(trajs)
+    res = analyze(trajs).to_json()
     for name in "abc":
         d = res["drift"][name]
         assert abs(d["rate_mm_per_min"]) < 3 * d["u_mm_per_min"]  # no drift found
@@ -134,8 +134,8 @@ def test_a_reversal_left_out_of_the_model_would_pass_for_drift() -> None:
 def test_two_passes_cancel_a_drift_a_single_pass_turns_into_angle_bias() -> None:
     rate = np.array([0.001, 0.001, -0.001])
     rng = np.random.default_rng(1)
-    one = analyze(_campaign(rng, drift_mm_min=rate, noise=0.0, passes=1))
-    two = analyze(_campaign(rng, drift_mm_min=rate, noise=0.0, passes=2))
+    one = analyze(_campaign(rng, drift_mm_min=rate, noise=0.0, passes=1)).to_json()
+    two = analyze(_campaign(rng, drift_mm_min=rate, noise=0.0, passes=2)).to_json()
     assert "drift" not in one and one["method"]["drift"]["estimated"] is False
     # x line along U picks up rate_b·(time per mm) in V, y rate_a in U: xy closes by their sum
     per_mm = POINT_S / 60 / 0.3  # min per mm of travel
@@ -153,19 +153,21 @@ def test_two_passes_cancel_a_drift_a_single_pass_turns_into_angle_bias() -> None
 
 def test_single_pass_runs_are_analysed_as_before_and_estimate_says_why_not() -> None:
     trajs = _campaign(np.random.default_rng(2), passes=1)
-    plain = analyze(trajs)
-    without_times = analyze([TrajectorySamples(t.name, t.index, t.cmd, t.enc, t.s) for t in trajs])
+    plain = analyze(trajs).to_json()
+    without_times = analyze(
+        [TrajectorySamples(t.name, t.index, t.cmd, t.enc, t.s) for t in trajs]
+    ).to_json()
     assert plain["angles"] == without_times["angles"]
     assert "drift" not in plain and "reversal_mm" not in plain["lines"]["x"]
     with pytest.raises(EstimationError, match=r"one pass.*passes: 2"):
-        analyze(trajs, AnalysisConfig(drift="estimate"))
+        analyze(trajs, AnalysisConfig(drift="estimate")).to_json()
 
 
 def test_drift_none_on_two_passes_removes_reversals_only() -> None:
     trajs = _campaign(
         np.random.default_rng(4), drift_mm_min=(0.002, 0, 0), reversal_mm=(0.003, 0, 0)
     )
-    res = analyze(trajs, AnalysisConfig(drift="none"))
+    res = analyze(trajs, AnalysisConfig(drift="none")).to_json()
     assert "drift" not in res
     assert res["method"]["drift"]["estimated"] is False
     assert "reversal_mm" in res["lines"]["x"]
@@ -181,7 +183,9 @@ def test_batch_estimator_matches_the_single_run_one_with_two_passes() -> None:
     # a gross error in a return pass of some trials
     for tr in trials[::3]:
         tr[1].s[40, 0] += 0.05
-    scalar = np.array([[a["angle_deg"] for a in analyze(t)["angles"].values()] for t in trials])
+    scalar = np.array(
+        [[a["angle_deg"] for a in analyze(t).to_json()["angles"].values()] for t in trials]
+    )
     first = trials[0]
     batch = analyze_batch(
         [np.stack([t[j].s for t in trials]) for j in range(3)],

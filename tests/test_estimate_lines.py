@@ -40,7 +40,7 @@ def test_noise_free_lines_far_from_origin_recover_angles_to_1e_9_deg() -> None:
     axes = rotation_matrix((17.0, -31.0, 52.0)) @ axes_from_angles(
         truth["xy"], truth["xz"], truth["yz"]
     )
-    res = analyze(_samples(axes, np.array([1000.0, -1000.0, 1000.0])))
+    res = analyze(_samples(axes, np.array([1000.0, -1000.0, 1000.0]))).to_json()
     for pair, angle in truth.items():
         assert abs(res["angles"][pair]["angle_deg"] - angle) < 1e-9
         assert res["angles"][pair]["deviation_deg"] == pytest.approx(angle - 90.0, abs=1e-9)
@@ -78,7 +78,7 @@ def test_paper_rule_drops_good_points_at_its_own_noise_level() -> None:
     for seed in range(20):
         res = analyze(
             _samples(np.eye(3), np.zeros(3), noise=0.01, seed=seed), AnalysisConfig(method="paper")
-        )
+        ).to_json()
         dropped += sum(len(ln["rejected"]) for ln in res["lines"].values())
     assert dropped > 20
     assert res["method"]["scale_calibration"] == "none"
@@ -104,7 +104,7 @@ def test_compensation_inverts_the_axes_and_maps_each_axis_to_a_unit_step() -> No
 
 def test_analyze_compensation_matches_the_true_axes() -> None:
     axes = rotation_matrix((2.0, 1.0, -3.0)) @ axes_from_angles(89.5, 90.2, 90.4)
-    res = analyze(_samples(axes, np.array([3.0, 4.0, 5.0])))
+    res = analyze(_samples(axes, np.array([3.0, 4.0, 5.0]))).to_json()
     m = np.array(res["compensation"]["axes"])
     expected = compensation_from_axes(axes).axes
     np.testing.assert_allclose(m, expected, atol=1e-12)

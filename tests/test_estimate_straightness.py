@@ -71,7 +71,7 @@ def test_results_carry_residuals_and_straightness_per_line() -> None:
         k = (j + 1) % 3
         s[:, k] += 0.004 * (1 - ((idx - 12) / 12.0) ** 2)
         trajs.append(TrajectorySamples(name=name, index=idx + 1, cmd=cmd, enc=None, s=s))
-    res = analyze(trajs)
+    res = analyze(trajs).to_json()
     ln = res["lines"]["x"]
     assert ln["straightness_mm"]["lsq"] == pytest.approx(0.004, rel=1e-3)
     assert ln["straightness_mm"]["min_zone"] <= ln["straightness_mm"]["lsq"]

@@ -92,7 +92,7 @@ def _campaign(noise: float, seed: int, angles=(89.0, 90.5, 88.0)) -> list[Trajec
 def test_monte_carlo_and_closed_form_agree() -> None:
     trajs = _campaign(0.01, seed=5)
     cfg = AnalysisConfig(uncertainty={"method": "monte-carlo", "trials": 20000, "seed": 1})
-    res = analyze(trajs, cfg)
+    res = analyze(trajs, cfg).to_json()
     for pair, a in res["angles"].items():
         assert a["u_deg"] == pytest.approx(a["u_closed_form_deg"], rel=0.04), pair
         # Gaussian output: shortest 95 % half-width ≈ 1.96 u
@@ -105,7 +105,7 @@ def test_monte_carlo_and_closed_form_agree() -> None:
 def test_closed_form_matches_the_textbook_formula_without_calibration() -> None:
     # isotropic σ: u(θ)² = σ²/Σt² for each of the two lines
     trajs = _campaign(0.01, seed=9, angles=(90.0, 90.0, 90.0))
-    res = analyze(trajs, AnalysisConfig(scale_calibration="none"))
+    res = analyze(trajs, AnalysisConfig(scale_calibration="none")).to_json()
     sigma = np.mean(list(res["method"]["uncertainty"]["noise_sd_mm"].values()))
     t = 0.3 * np.arange(25)
     expect = math.degrees(math.sqrt(2 * sigma**2 / np.sum((t - t.mean()) ** 2)))
@@ -115,18 +115,20 @@ def test_closed_form_matches_the_textbook_formula_without_calibration() -> None:
 
 def test_type_b_inputs_enter_only_when_given() -> None:
     trajs = _campaign(0.01, seed=4)
-    base = analyze(trajs)
-    sq = analyze(trajs, AnalysisConfig(artifact={"face_squareness_deg": 0.05}))
+    base = analyze(trajs).to_json()
+    sq = analyze(trajs, AnalysisConfig(artifact={"face_squareness_deg": 0.05})).to_json()
     for pair in base["angles"]:
         u0, u1 = base["angles"][pair]["u_deg"], sq["angles"][pair]["u_deg"]
         assert math.sqrt(u1**2 - u0**2) == pytest.approx(0.05, rel=0.1)
     # a sensor scale error is what the encoder calibration removes ...
-    sc = analyze(trajs, AnalysisConfig(sensors={"scale_rel": 0.01}))
+    sc = analyze(trajs, AnalysisConfig(sensors={"scale_rel": 0.01})).to_json()
     for pair in base["angles"]:
         assert sc["angles"][pair]["u_deg"] == pytest.approx(base["angles"][pair]["u_deg"], rel=1e-3)
     # ... and what it costs without the calibration
-    nc0 = analyze(trajs, AnalysisConfig(scale_calibration="none"))
-    nc = analyze(trajs, AnalysisConfig(scale_calibration="none", sensors={"scale_rel": 0.01}))
+    nc0 = analyze(trajs, AnalysisConfig(scale_calibration="none")).to_json()
+    nc = analyze(
+        trajs, AnalysisConfig(scale_calibration="none", sensors={"scale_rel": 0.01})
+    ).to_json()
     # xy near 89°: dθ = cosθ·sinθ·(ε_v − ε_u), u = √2·0.01·|cosθ sinθ| rad
     added = math.sqrt(nc["angles"]["xy"]["u_deg"] ** 2 - nc0["angles"]["xy"]["u_deg"] ** 2)
     # (to ±35 %: the fitted lines' own ~1 mrad scatter moves the lever cosθ·sinθ ≈ 17 mrad)
@@ -144,11 +146,14 @@ def test_shortest_interval_of_a_skewed_sample() -> None:
 def test_sensor_linearity_adds_like_reading_noise_across_the_lines() -> None:
     trajs = _campaign(0.0, seed=2, angles=(90.0, 90.0, 90.0))
     cfg = AnalysisConfig(scale_calibration="none", sensors={"linearity_mm": 0.004})
-    res = analyze(trajs, cfg)
+    res = analyze(trajs, cfg).to_json()
     # noise-free lines: all of u is the linearity term, √(2·u_lin²/Σt²) per angle
     t = 0.3 * np.arange(25)
     expect = math.degrees(math.sqrt(2 * 0.004**2 / np.sum((t - t.mean()) ** 2)))
     for a in res["angles"].values():
         assert a["u_deg"] == pytest.approx(expect, rel=0.02)
     assert res["method"]["type_b"]["sensor_linearity_mm"] == 0.004
-    assert analyze(trajs, AnalysisConfig(scale_calibration="none"))["angles"]["xy"]["u_deg"] < 1e-4
+    assert (
+        analyze(trajs, AnalysisConfig(scale_calibration="none")).to_json()["angles"]["xy"]["u_deg"]
+        < 1e-4
+    )

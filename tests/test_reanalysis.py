@@ -77,12 +77,12 @@ def test_a_bench_that_no_longer_validates_is_named_not_read_as_zero_resolution(d
     data["bench"]["sim"]["sensors"]["encoding"] = "gray-code"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     with pytest.raises(ConfigError, match=r"bench\.sim\.sensors\.encoding"):
-        analyze_run_dir(demo_run)
+        analyze_run_dir(demo_run).to_json()
 
 
 def test_reanalysis_uses_the_benchs_sensor_resolution(demo_run):
     stored = json.loads((demo_run / "results.json").read_text())
-    again = analyze_run_dir(demo_run)
+    again = analyze_run_dir(demo_run).to_json()
     assert again["method"]["resolution_mm"] == stored["method"]["resolution_mm"] > 0
 
 

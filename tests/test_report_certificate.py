@@ -252,7 +252,7 @@ def test_an_interrupted_run_shows_the_angle_of_its_two_complete_lines(
     from orthod.store import read_samples, to_trajectories
 
     trajs = [t for t in to_trajectories(read_samples(run / "samples.csv")) if t.name != "z"]
-    expected = analyze(trajs)["angles"]["xy"]
+    expected = analyze(trajs).to_json()["angles"]["xy"]
     assert float(rows[0][1][1]) == pytest.approx(expected["angle_deg"], abs=0.5e-4)
     assert {c[0]: int(c[1]) for _, c in p.rows["acquired"]} == {"x": 25, "y": 25, "z": 5}
     assert re.search(r"Partial result: the run did not complete", (run / "report.html").read_text())

@@ -21,8 +21,9 @@ from pydantic import BaseModel, ValidationError
 
 from orthod.config import AnalysisConfig, BenchConfig, read_yaml, validation_problems
 from orthod.errors import ConfigError, UserInputError
-from orthod.estimate.analysis import RESULTS_SCHEMA, TrajectorySamples, analyze
+from orthod.estimate.analysis import TrajectorySamples, analyze
 from orthod.estimate.lines import MIN_POINTS
+from orthod.estimate.results import RESULTS_SCHEMA, CompensationApplied, Results
 from orthod.store import campaign_text, read_samples, to_trajectories
 
 CAMPAIGN_FILE = "campaign.yaml"
@@ -81,7 +82,7 @@ def read_applied(run_dir: Path) -> dict[str, Any] | None:
         raise UserInputError(f"{path}: not a compensation record: {exc}") from None
 
 
-def analyze_run_dir(run_dir: Path, analysis: AnalysisConfig | None = None) -> dict[str, Any]:
+def analyze_run_dir(run_dir: Path, analysis: AnalysisConfig | None = None) -> Results:
     """Analyse a run directory's samples.csv with its own (or the given) analysis."""
     run_dir = Path(run_dir)
     data, lines = read_run_campaign(run_dir)
@@ -94,13 +95,13 @@ def analyze_run_dir(run_dir: Path, analysis: AnalysisConfig | None = None) -> di
     results = analyze_partial(trajs, analysis, resolution)
     applied = read_applied(run_dir)
     if applied is not None:
-        results["compensation_applied"] = applied
+        results.compensation_applied = CompensationApplied.model_validate(applied)
     return results
 
 
 def analyze_partial(
     trajs: list[TrajectorySamples], analysis: AnalysisConfig | None, resolution_mm: float = 0.0
-) -> dict[str, Any]:
+) -> Results:
     """Analyse what there is: a run cut short still yields the lines and angles it has.
 
     Trajectories with fewer than 3 points are listed under ``incomplete``; with
@@ -111,20 +112,20 @@ def analyze_partial(
     if len(usable) >= 2:
         results = analyze(usable, analysis, resolution_mm=resolution_mm)
     else:
-        results = {
-            "schema": RESULTS_SCHEMA,
-            "lines": {},
-            "angles": {},
-            "orthogonal": False,
-            "verdict": "undecided",
-            "reason": f"{len(usable)} trajectory with 3 or more points; angles need 2",
-        }
+        results = Results(
+            schema=RESULTS_SCHEMA,
+            lines={},
+            angles={},
+            orthogonal=False,
+            verdict="undecided",
+            reason=f"{len(usable)} trajectory with 3 or more points; angles need 2",
+        )
     if short:
-        results["incomplete"] = short
+        results.incomplete = short
     return results
 
 
-def analyze_samples_file(path: Path, analysis: AnalysisConfig | None = None) -> dict[str, Any]:
+def analyze_samples_file(path: Path, analysis: AnalysisConfig | None = None) -> Results:
     """A bare samples.csv: its run directory's settings apply if it sits in one."""
     path = Path(path)
     if (path.parent / CAMPAIGN_FILE).exists() and path.name == "samples.csv":

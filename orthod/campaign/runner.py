@@ -41,6 +41,7 @@ from orthod.config import (
 )
 from orthod.errors import EstimationError, RunFailed, StorageError, UserInputError
 from orthod.estimate.analysis import analyze
+from orthod.estimate.results import CompensationApplied, Results, RunRef
 from orthod.locks import BenchLock, bench_keys, lock_bench
 from orthod.machine.transform import RunCompensation
 from orthod.store import (
@@ -63,7 +64,7 @@ RunStatus = Literal["completed", "aborted", "interrupted", "failed"]
 class RunOutcome:
     status: RunStatus
     run_dir: Path
-    results: dict | None
+    results: Results | None
     reason: str = ""
 
 
@@ -476,11 +477,13 @@ def execute(
             except EstimationError as exc:
                 store.event("stop", status="failed", reason=f"analysis: {exc}")
                 raise
-            results["run"] = {"name": campaign.name, "dir": store.path.name}
+            results.run = RunRef(name=campaign.name, dir=store.path.name)
             if compensation is not None:
-                results["compensation_applied"] = compensation_applied(compensation)
-            results["meta"] = _run_meta(resolved, loaded, store)
-            store.write_results(results)
+                results.compensation_applied = CompensationApplied.model_validate(
+                    compensation_applied(compensation)
+                )
+            results.meta = _run_meta(resolved, loaded, store)
+            store.write_results(results.to_json())
         store.event("stop", status=status, reason=reason)
         return RunOutcome(status, store.path, results, reason)
     except StorageError as exc:

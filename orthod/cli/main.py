@@ -11,12 +11,15 @@ import json
 import signal
 import sys
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from typer.core import TyperGroup
 
 from orthod.errors import OrthodError, UserInputError
+
+if TYPE_CHECKING:
+    from orthod.estimate.results import Results
 
 # Sub-commands that live in their own modules, imported only when one is run
 # (or listed by --help): `orthod --version` or `check` loads no daemon, no
@@ -99,38 +102,36 @@ def _root(
 
 
 # -- output helpers ------------------------------------------------------------
-def format_summary(results: dict) -> str:
+def format_summary(results: Results) -> str:
     """The table `orthod run` prints: angles, deviations, U, verdicts."""
-    if not results["angles"]:  # a partial run with fewer than two usable lines
-        rows = [f"no angles: {results.get('reason', 'fewer than two lines')}"]
-        rows += [f"  {name}: {n} point(s)" for name, n in results.get("incomplete", {}).items()]
-        rows.append(f"stage: {results.get('verdict', 'undecided')}")
+    if not results.angles:  # a partial run with fewer than two usable lines
+        rows = [f"no angles: {results.reason or 'fewer than two lines'}"]
+        rows += [f"  {name}: {n} point(s)" for name, n in (results.incomplete or {}).items()]
+        rows.append(f"stage: {results.verdict or 'undecided'}")
         return "\n".join(rows)
     rows = [
         f"{'pair':<6}{'angle / deg':>14}{'dev / deg':>12}{'dev / µrad':>12}"
         f"{'dev / arcsec':>14}{'U / deg':>10}  verdict"
     ]
-    for pair, a in results["angles"].items():
+    for pair, a in results.angles.items():
         rows.append(
-            f"{pair:<6}{a['angle_deg']:>14.5f}{a['deviation_deg']:>+12.5f}"
-            f"{a['deviation_urad']:>+12.1f}{a['deviation_arcsec']:>+14.2f}"
-            f"{a['U_deg']:>10.5f}  {a['verdict']}"
+            f"{pair:<6}{a.angle_deg:>14.5f}{a.deviation_deg:>+12.5f}"
+            f"{a.deviation_urad:>+12.1f}{a.deviation_arcsec:>+14.2f}"
+            f"{a.U_deg:>10.5f}  {a.verdict}"
         )
     rows.append(
-        f"threshold T = {results['threshold_deg']:g}°; deviation = angle − 90° "
+        f"threshold T = {results.threshold_deg:g}°; deviation = angle − 90° "
         f"(positive: obtuse); U = expanded uncertainty (k = "
-        f"{next(iter(results['angles'].values()))['k']})"
+        f"{next(iter(results.angles.values())).k})"
     )
-    rows.append(
-        f"stage: {results.get('verdict', 'orthogonal' if results['orthogonal'] else 'non-orthogonal')}"
-    )
-    lines = results["lines"]
+    overall = results.verdict or ("orthogonal" if results.orthogonal else "non-orthogonal")
+    rows.append(f"stage: {overall}")
     rows.append("")
     rows.append(f"{'line':<6}{'used/points':>12}{'rms / µm':>10}{'rejected':>10}")
-    for name, ln in lines.items():
+    for name, ln in results.lines.items():
+        rms = (ln.rms_residual_mm or 0.0) * 1000
         rows.append(
-            f"{name:<6}{str(ln['used']) + '/' + str(ln['points']):>12}"
-            f"{ln['rms_residual_mm'] * 1000:>10.2f}{len(ln['rejected']):>10}"
+            f"{name:<6}{str(ln.used) + '/' + str(ln.points):>12}{rms:>10.2f}{len(ln.rejected):>10}"
         )
     return "\n".join(rows)
 
@@ -237,7 +238,7 @@ def run(
         if json_out:
             from orthod.store import dumps_json
 
-            typer.echo(dumps_json(outcome.results))
+            typer.echo(dumps_json(outcome.results.to_json()))
         else:
             typer.echo(format_summary(outcome.results))
         _build_report(outcome.run_dir)
@@ -284,7 +285,7 @@ def analyze(
         else:
             raise UserInputError(f"{path}: no such run directory or samples.csv")
         if json_out:
-            typer.echo(dumps_json(results))
+            typer.echo(dumps_json(results.to_json()))
         else:
             typer.echo(f"== {path}")
             typer.echo(format_summary(results))
@@ -332,10 +333,16 @@ def _fmt(v) -> str:
 
 @app.command()
 def schema(
-    kind: Annotated[str, typer.Argument(help="campaign | bench | study | analysis")],
+    kind: Annotated[str, typer.Argument(help="campaign | bench | study | analysis | results")],
 ) -> None:
-    """Print the JSON Schema of a file type."""
+    """Print the JSON Schema of a file type (results: the results.json a run writes)."""
     from orthod import config
+
+    if kind == "results":
+        from orthod.estimate.results import results_schema
+
+        typer.echo(json.dumps(results_schema(), indent=2))
+        return
 
     models = {
         "campaign": lambda: config.CampaignConfig,
@@ -344,7 +351,8 @@ def schema(
         "study": _study_model,
     }
     if kind not in models:
-        raise UserInputError(f"schema: unknown kind {kind!r} (one of {', '.join(models)})")
+        known = ", ".join([*models, "results"])
+        raise UserInputError(f"schema: unknown kind {kind!r} (one of {known})")
     typer.echo(json.dumps(models[kind]().model_json_schema(by_alias=True), indent=2))
 
 

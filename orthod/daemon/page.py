@@ -325,32 +325,39 @@ def _live_analysis(run_dir: Path) -> dict[str, Any]:
         return {"rows": 0, "lines": {}, "angles": {}, "verdict": None, "reason": str(exc)}
     lines = {
         name: {
-            "points": line["points"],
-            "used": line["used"],
-            "rms_residual_mm": line["rms_residual_mm"],
+            "points": line.points,
+            "used": line.used,
+            "rms_residual_mm": line.rms_residual_mm,
             "residuals": {
-                "index": line["residuals"]["index"],
-                "sigma_mm": line["residuals"]["sigma_mm"],
-                "eta_deg": line["residuals"]["eta_deg"],
-            },
-            "point_mm": line["point_mm"],
-            "direction": line["direction"],
+                "index": line.residuals.index,
+                "sigma_mm": line.residuals.sigma_mm,
+                "eta_deg": line.residuals.eta_deg,
+            }
+            if line.residuals is not None
+            else None,
+            "point_mm": line.point_mm,
+            "direction": line.direction,
         }
-        for name, line in (results.get("lines") or {}).items()
+        for name, line in results.lines.items()
     }
     angles = {
-        pair: {k: a.get(k) for k in ("angle_deg", "deviation_deg", "U_deg", "verdict")}
-        for pair, a in (results.get("angles") or {}).items()
+        pair: {
+            "angle_deg": a.angle_deg,
+            "deviation_deg": a.deviation_deg,
+            "U_deg": a.U_deg,
+            "verdict": a.verdict,
+        }
+        for pair, a in results.angles.items()
     }
-    doc = {
+    doc: dict[str, Any] = {
         "rows": len(samples),
         "lines": lines,
         "angles": angles,
-        "verdict": results.get("verdict"),
-        "incomplete": results.get("incomplete", {}),
+        "verdict": results.verdict,
+        "incomplete": results.incomplete or {},
     }
-    if results.get("reason"):
-        doc["reason"] = results["reason"]
+    if results.reason:
+        doc["reason"] = results.reason
     return doc
 
 

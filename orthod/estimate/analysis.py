@@ -34,6 +34,7 @@ from orthod.estimate.drift_removal import (
 )
 from orthod.estimate.line_fits import fit_stats, fit_trajectories, refit, slope_per_travel
 from orthod.estimate.lines import LineFit
+from orthod.estimate.results import RESULTS_SCHEMA, Results
 from orthod.estimate.samples import TrajectorySamples
 from orthod.estimate.settings import AnalysisConfig
 from orthod.estimate.straightness import (
@@ -49,9 +50,14 @@ from orthod.estimate.uncertainty import (
     noise_covariance,
 )
 
-__all__ = ["RESULTS_SCHEMA", "TrajectorySamples", "analyze", "fit_trajectories", "short_lines"]
-
-RESULTS_SCHEMA = "orthod.results/1"
+__all__ = [
+    "RESULTS_SCHEMA",
+    "Results",
+    "TrajectorySamples",
+    "analyze",
+    "fit_trajectories",
+    "short_lines",
+]
 
 
 def _calibration(
@@ -148,7 +154,7 @@ def short_lines(lines: dict[str, dict[str, Any]], resolution_mm: float) -> dict[
 
 def analyze(
     trajs: list[TrajectorySamples], cfg: AnalysisConfig | None = None, *, resolution_mm: float = 0.0
-) -> dict[str, Any]:
+) -> Results:
     """Analyse a campaign's samples; returns the results.json document.
 
     Readings in mm (Q-UVW), stage positions in mm (O-XYZ); angles in deg;
@@ -342,7 +348,7 @@ def analyze(
         compensation = {"axes": None, "matrix": None, "reason": str(exc)}
 
     overall = overall_verdict(verdicts)
-    doc = {
+    doc: dict[str, Any] = {
         "schema": RESULTS_SCHEMA,
         "lines": lines,
         "angles": angles,
@@ -382,4 +388,4 @@ def analyze(
         cal_doc = cal.record("encoders")
         cal_doc.update(calibration_u_record(cal.factors, cf.scale_factor_u(), cfg.uncertainty.k))
         doc["calibration"] = cal_doc
-    return doc
+    return Results.model_validate(doc)

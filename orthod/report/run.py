@@ -407,7 +407,7 @@ def partial_results(
             if isinstance(bench, dict)
             else 0.0
         )
-        results = analyze(use, cfg, resolution_mm=resolution)
+        results = analyze(use, cfg, resolution_mm=resolution).to_json()
     except (OrthodError, ValueError) as exc:
         return None, None, f"the complete lines could not be analysed: {exc}"
     names = [t.name for t in use]

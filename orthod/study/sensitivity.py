@@ -201,24 +201,21 @@ def run_sensitivity_case(study: SensitivityStudy, case: SensitivityCase) -> dict
     rec: dict[str, Any] = {
         "name": case.name,
         "true_deg": true,
-        "measured_deg": {p: a["angle_deg"] for p, a in plain["angles"].items()},
+        "measured_deg": {p: a.angle_deg for p, a in plain.angles.items()},
     }
     rec["delta_deg"] = {p: rec["measured_deg"][p] - true[p] for p in true}
-    rec["fitted_direction_angles_deg"] = {
-        n: plain["lines"][n]["direction_angles_deg"] for n in names
-    }
+    rec["fitted_direction_angles_deg"] = {n: plain.lines[n].direction_angles_deg for n in names}
     if len(names) == 3:
         cal = analyze(
             trajs, AnalysisConfig(outliers={"method": "none"}, scale_calibration="encoder")
         )
-        measured = {p: a["angle_deg"] for p, a in cal["angles"].items()}
+        measured = {p: a.angle_deg for p, a in cal.angles.items()}
+        assert cal.calibration is not None  # scale_calibration: encoder raises otherwise
         rec["calibrated"] = {
             "measured_deg": measured,
             "delta_deg": {p: measured[p] - true[p] for p in true},
-            "fitted_direction_angles_deg": {
-                n: cal["lines"][n]["direction_angles_deg"] for n in names
-            },
-            "scale_factors": cal["calibration"]["scale_factors"],
+            "fitted_direction_angles_deg": {n: cal.lines[n].direction_angles_deg for n in names},
+            "scale_factors": cal.calibration.scale_factors,
         }
     else:
         rec["calibrated"] = None

@@ -1,0 +1,364 @@
+"""results.json as typed models (pydantic v2): what the estimator writes and
+every reader (report, daemon, CLI, machine export) reads through attributes.
+
+One convention for every document of orthod: a pydantic ``BaseModel`` per
+record, fields named as the JSON keys, units in the names (``_mm``, ``_deg``,
+``_um_per_m``) and frames in the docstrings (readings in the measurement
+frame Q-UVW, stage directions in O-XYZ). :class:`Results` is the document of
+docs/reference.md §5; :func:`results_schema` its JSON Schema
+(``orthod schema results``).
+
+Compatibility: a field orthod does not always write (a monte-carlo interval,
+a two-pass line's reversal, a calibration) is optional and absent from the
+file when unset, so ``to_json`` of a document read back gives the same keys
+in the same order as the estimator wrote them. Readers accept keys they do
+not know (``extra="allow"``: an older orthod reads a newer file, a newer one
+reads an older file whose records lack what was added since); the tests pin
+that the estimator writes none.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+__all__ = [
+    "RESULTS_SCHEMA",
+    "AngleRecord",
+    "BudgetComponent",
+    "Calibration",
+    "Compensation",
+    "LineRecord",
+    "Results",
+    "UncertaintyBudget",
+    "read_results",
+    "results_schema",
+]
+
+RESULTS_SCHEMA = "orthod.results/1"
+
+Verdict = Literal["orthogonal", "non-orthogonal", "undecided"]
+#: a number written as the estimator computed it: a float, or an int where an
+#: integral setting (``k: 2``) is echoed as one, so a round trip keeps its form
+Number = int | float
+UVW = dict[str, float]  # per reading axis u, v, w
+
+
+class _Record(BaseModel):
+    """Base of every results.json record: attributes by their JSON key."""
+
+    model_config = ConfigDict(extra="allow", populate_by_name=True)
+
+    def unknown_keys(self) -> list[str]:
+        """Keys of this record and its sub-records that the model does not name
+        (dotted paths): what an older reader would carry along untyped."""
+        out = [str(k) for k in (self.model_extra or {})]
+        for name in type(self).model_fields:
+            value = getattr(self, name)
+            items: list[tuple[str, Any]] = []
+            if isinstance(value, _Record):
+                items = [(name, value)]
+            elif isinstance(value, dict):
+                items = [(f"{name}.{k}", v) for k, v in value.items()]
+            elif isinstance(value, list):
+                items = [(f"{name}[{i}]", v) for i, v in enumerate(value)]
+            for prefix, v in items:
+                if isinstance(v, _Record):
+                    out += [f"{prefix}.{k}" for k in v.unknown_keys()]
+        return out
+
+
+# ----------------------------------------------------------------- lines
+
+
+class StraightnessPlane(_Record):
+    """One of the two planes through the line (e1, e2 ⟂ the direction), mm."""
+
+    lsq: float
+    min_zone: float
+    deviation_direction: list[float]  # unit, Q-UVW
+
+
+class Straightness(_Record):
+    """Straightness of a line about its fitted TLS line, mm (worse plane)."""
+
+    lsq: float
+    min_zone: float
+    planes: dict[str, StraightnessPlane] | None = None
+
+
+class StraightnessUm(_Record):
+    lsq: float
+    min_zone: float
+
+
+class StraightnessUPlane(_Record):
+    noise_sd_mm: float
+    noise_floor_lsq_mm: float
+    noise_floor_min_zone_mm: float
+    u_lsq_mm: float
+    U_lsq_mm: float
+    u_min_zone_mm: float
+    U_min_zone_mm: float
+    noise_limited: bool
+
+
+class StraightnessU(_Record):
+    """The straightness against the noise floor of the readings (mm)."""
+
+    noise_source: str
+    k: Number
+    noise_floor_lsq_mm: float
+    noise_floor_min_zone_mm: float
+    U_lsq_mm: float
+    U_min_zone_mm: float
+    noise_limited: bool
+    planes: dict[str, StraightnessUPlane] | None = None
+
+
+class Residuals(_Record):
+    """Each point's deviation from the line: σ (mm) at angle η (deg) about it."""
+
+    index: list[int]
+    sigma_mm: list[float | None]
+    eta_deg: list[float | None]
+    eta_reference: str | None = None
+    pass_: list[int] | None = Field(None, alias="pass")
+
+
+class LineRecord(_Record):
+    """One trajectory's fitted line (Q-UVW, mm) and its rejection."""
+
+    point_mm: list[float] | None = None  # the centroid of the points used
+    direction: list[float] | None = None  # unit, oriented along the travel
+    direction_angles_deg: list[float] | None = None
+    points: int | None = None
+    used: int | None = None
+    rejected: list[int] = Field(default_factory=list)  # point indices dropped
+    rms_residual_mm: float | None = None
+    straightness_mm: Straightness | None = None
+    residuals: Residuals | None = None
+    stage_direction: list[float] | None = None  # O-XYZ, unit
+    travel_mm: float | None = None
+    span_mm: float | None = None
+    rejection_threshold_mm: float | None = None
+    passes: int | None = None  # 2: out and back
+    rejected_pass: list[int] | None = None
+    reversal_mm: float | None = None
+    reversal_u_mm: float | None = None
+    reversal_vector_mm: list[float] | None = None
+    straightness_u: StraightnessU | None = None
+    straightness_um: StraightnessUm | None = None
+
+
+# ----------------------------------------------------------------- angles
+
+
+class AngleRecord(_Record):
+    """The included angle of a pair of lines and its verdict (deg)."""
+
+    angle_deg: float
+    deviation_deg: float | None = None  # angle − 90°: positive is obtuse
+    deviation_urad: float | None = None
+    deviation_arcsec: float | None = None
+    deviation_um_per_m: float | None = None  # ISO 230-1 squareness
+    u_deg: float | None = None  # standard uncertainty
+    U_deg: float | None = None  # expanded, k·u (monte-carlo: shortest 95 % interval)
+    U_um_per_m: float | None = None
+    k: Number | None = None
+    verdict: Verdict | None = None
+    coverage_interval_deg: list[float] | None = None
+    u_closed_form_deg: float | None = None
+    u_drift_deg: float | None = None
+
+
+# ------------------------------------------------------ uncertainty budget
+
+
+class BudgetComponent(_Record):
+    """One row of a pair's GUM budget (ISO/IEC Guide 98-3)."""
+
+    name: str
+    type: Literal["A", "B"]
+    input: str
+    u_input: float | UVW | None
+    unit: str
+    distribution: str
+    sensitivity_deg_per_unit: float | None
+    u_deg: float
+    notes: str
+    share: float
+
+
+class PairBudget(_Record):
+    components: list[BudgetComponent]
+    u_deg: float
+    U_deg: float
+    u_reported_deg: float
+
+
+class UncertaintyBudget(_Record):
+    method: str
+    k: Number
+    pairs: dict[str, PairBudget]
+
+
+# ---------------------------------------------------------- compensation
+
+
+class Compensation(_Record):
+    """The stage axes (columns, Q-UVW) and C = the matrix that squares them.
+
+    ``axes`` and ``matrix`` are None with a ``reason`` when the lines do not
+    determine three axes.
+    """
+
+    axes: list[list[float]] | None = None
+    matrix: list[list[float]] | None = None
+    frame_in_measurement: list[list[float]] | None = None
+    reason: str | None = None
+
+
+class CompensationApplied(_Record):
+    """A verification run's compensation: whose C its moves went through."""
+
+    run: str
+    matrix: list[list[float]]
+
+
+# ----------------------------------------------------------------- method
+
+
+class TypeBInputs(_Record):
+    sensor_scale_rel: float
+    face_squareness_deg: float
+    encoder_resolution_mm: float
+    sensor_linearity_mm: float
+
+
+class UncertaintyMethod(_Record):
+    method: Literal["closed-form", "monte-carlo"]
+    k: Number
+    trials: int | None = None
+    seed: int | None = None
+    noise_sd_mm: UVW | None = None
+
+
+class DriftMethod(_Record):
+    mode: str
+    passes: int
+    estimated: bool
+    reversals_removed: bool
+
+
+class OutlierRule(_Record):
+    method: str
+    k: float
+    max_fraction: float
+    threshold_mm: float
+
+
+class Method(_Record):
+    """How the results were obtained: the analysis settings in effect."""
+
+    analysis: str
+    line_fit: str
+    outliers: OutlierRule
+    scale_calibration: str
+    scale_calibration_note: str | None = None
+    uncertainty: UncertaintyMethod
+    type_b: TypeBInputs | None = None
+    resolution_mm: float | None = None
+    drift: DriftMethod | None = None
+
+
+# ------------------------------------------------------- drift, calibration
+
+
+class SensorDrift(_Record):
+    rate_mm_per_min: float
+    u_mm_per_min: float
+    reading: str  # the reading axis (u, v, w) of the sensor
+
+
+class Calibration(_Record):
+    """The encoder-referenced scale calibration (gain G readings/positions)."""
+
+    scale_factors: UVW
+    tilt_deg: UVW | None = None
+    gain_mm_per_mm: list[list[float]] | None = None
+    source: str | None = None
+    scale_factor_u: UVW | None = None
+    scale_factor_U: UVW | None = None
+    k: Number | None = None
+    tilt_interval_deg: dict[str, list[float]] | None = None
+    tilt_upper_bound_deg: UVW | None = None
+    below_one: list[str] | None = None
+
+
+class RunRef(_Record):
+    name: str
+    dir: str
+
+
+# --------------------------------------------------------------- document
+
+
+class Results(_Record):
+    """results.json (docs/reference.md §5), in the order the estimator writes it."""
+
+    schema_: str = Field(RESULTS_SCHEMA, alias="schema")
+    lines: dict[str, LineRecord] = Field(default_factory=dict)
+    angles: dict[str, AngleRecord] = Field(default_factory=dict)
+    threshold_deg: float | None = None
+    orthogonal: bool | None = None
+    verdict: Verdict | None = None
+    deviation_sign: str | None = None
+    reason: str | None = None  # why there are no angles (a run cut short)
+    compensation: Compensation | None = None
+    method: Method | None = None
+    uncertainty_budget: UncertaintyBudget | None = None
+    warnings: list[str] | None = None
+    drift: dict[str, SensorDrift] | None = None
+    calibration: Calibration | None = None
+    incomplete: dict[str, int] | None = None  # trajectories with < 3 points
+    run: RunRef | None = None
+    compensation_applied: CompensationApplied | None = None
+    meta: dict[str, Any] | None = None  # orthod.traceability.run_meta
+
+    def to_json(self) -> dict[str, Any]:
+        """The document as written: the keys set, by their JSON names."""
+        return self.model_dump(mode="python", by_alias=True, exclude_unset=True)
+
+
+def results_schema() -> dict[str, Any]:
+    """results.json's JSON Schema (draft 2020-12), from :class:`Results`."""
+    schema = Results.model_json_schema(by_alias=True, mode="validation")
+    schema["$id"] = RESULTS_SCHEMA
+    schema["title"] = "orthod results.json"
+    return schema
+
+
+def read_results(path: Path) -> Results:
+    """results.json at ``path`` as :class:`Results`; ValueError naming the file
+    and the first bad field (JSON that is not a results document)."""
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: cannot be read: {exc}") from None
+    return parse_results(data, str(path))
+
+
+def parse_results(data: Any, source: str = "results.json") -> Results:
+    """A results document (parsed JSON) as :class:`Results`, or ValueError."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{source}: not a JSON object")
+    try:
+        return Results.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = ".".join(str(p) for p in err["loc"])
+        raise ValueError(f"{source}: {loc}: {err['msg']}") from None
