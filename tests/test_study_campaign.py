@@ -124,7 +124,7 @@ def test_a_tilted_rotated_bench_reaches_the_study_whole_and_runs_as_in_process(w
     doc = run_study(load_study(workdir / "mc0.yaml"))
     for pair, a in doc["angles"].items():
         assert a["true_deg"] == truth[pair]
-        err = results["angles"][pair]["angle_deg"] - truth[pair]
+        err = results.angles[pair].angle_deg - truth[pair]
         assert abs(a["bias_deg"] - err) < 2e-5, pair  # noise-free: every campaign alike
         assert a["sd_deg"] < 2e-5
     assert doc["passes"] == 2 and doc["sample_period_s"] == 0.1

@@ -15,16 +15,15 @@ Shapes: points (B, N_j, 3) mm in Q-UVW per trajectory j; travel (N_j,) or
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from orthod.estimate import rejection
 from orthod.estimate.angles import included_angle_rad
 from orthod.estimate.angles import pair_indices as pair_indices
 from orthod.estimate.calibration import scale_factors_from_gain
 from orthod.estimate.drift import DriftFit, fit_drift
-from orthod.estimate.lines import MIN_POINTS
 from orthod.estimate.settings import RejectionMethod, RejectionRule
 
 
@@ -84,18 +83,13 @@ def tls(p: np.ndarray, w: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def distances(p: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Distances (B, N) mm of points (B, N, 3) to lines (c, d); a reading too
+    large to square (a gross error of 1e300, never kept) comes out nan."""
     rel = p - c[:, None, :]
     along = np.matmul(rel, d[..., None])[..., 0]
-    d2 = np.sum(rel * rel, axis=-1) - along * along
+    with np.errstate(over="ignore", invalid="ignore"):
+        d2 = np.sum(rel * rel, axis=-1) - along * along
     return np.sqrt(np.maximum(d2, 0.0))
-
-
-def _masked_median(x: np.ndarray, w: np.ndarray) -> np.ndarray:
-    s = np.sort(np.where(w, x, np.inf), axis=-1)
-    m = w.sum(axis=-1)
-    lo = np.take_along_axis(s, ((m - 1) // 2)[:, None], axis=-1)[:, 0]
-    hi = np.take_along_axis(s, (m // 2)[:, None], axis=-1)[:, 0]
-    return 0.5 * (lo + hi)
 
 
 def reject(
@@ -108,50 +102,23 @@ def reject(
     threshold_mm: float = 0.02,
     resolution_mm: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Gross-error rejection per trial, the rules of ``lines.fit_with_rejection``.
+    """Gross-error rejection per trial: :func:`orthod.estimate.rejection.reject`
+    with the lines fitted by :func:`tls` and measured by :func:`distances`.
 
-    Returns (used (B, N), centroid, direction, scatter) of the final fit. A
-    trial that dropped nothing in a pass is settled (its line and threshold
-    no longer change), so later passes only revisit the trials still open.
+    Returns (used (B, N), centroid, direction, scatter) of the final fit.
     """
-    b, n, _ = p.shape
-    w = np.ones((b, n), dtype=bool)
-    c, d, cov = tls(p, w, t)
-    if method == "none":
-        return w, c, d, cov
-    budget = min(math.floor(max_fraction * n + 1e-9), n - MIN_POINTS)
-    removed = np.zeros(b, dtype=int)
-    tb = np.broadcast_to(t, (b, n))
-    open_ = np.arange(b)
-    for _ in range(budget):
-        if len(open_) == 0:
-            break
-        po, wo = p[open_], w[open_]
-        dist = distances(po, c[open_], d[open_])
-        if method == "robust":
-            s = np.sqrt(_masked_median(dist**2, wo) / math.log(2.0))
-            thr = k * np.maximum(s, resolution_mm)
-        else:
-            thr = np.full(len(open_), threshold_mm)
-        over = wo & (dist > thr[:, None])
-        active = over.any(axis=-1) & (removed[open_] < budget)
-        if not active.any():
-            break
-        score = np.where(over, dist, -np.inf)
-        if method == "robust":
-            drop = np.zeros_like(wo)
-            drop[np.arange(len(open_)), np.argmax(score, axis=-1)] = True
-        else:
-            order = np.argsort(-score, axis=-1)
-            rank = np.empty_like(order)
-            np.put_along_axis(rank, order, np.broadcast_to(np.arange(n), order.shape), axis=-1)
-            drop = over & (rank < (budget - removed[open_])[:, None])
-        drop &= active[:, None]
-        open_ = open_[active]
-        w[open_] &= ~drop[active]
-        removed[open_] += drop[active].sum(axis=-1)
-        c[open_], d[open_], cov[open_] = tls(p[open_], w[open_], tb[open_])
-    return w, c, d, cov
+    r = rejection.reject(
+        p,
+        np.asarray(t, dtype=float),
+        tls,
+        distances,
+        method=method,
+        k=k,
+        max_fraction=max_fraction,
+        threshold_mm=threshold_mm,
+        resolution_mm=resolution_mm,
+    )
+    return r.used, r.centroid, r.direction, r.extra
 
 
 def gain(

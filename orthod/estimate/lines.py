@@ -13,8 +13,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from orthod.errors import EstimationError
+from orthod.estimate import rejection
+from orthod.estimate.rejection import MIN_POINTS
+from orthod.estimate.settings import RejectionMethod
 
-MIN_POINTS = 3
+__all__ = ["MIN_POINTS", "Line", "LineFit", "best_fit", "fit_with_rejection", "robust_rms_distance"]
 
 
 @dataclass(frozen=True)
@@ -27,7 +30,9 @@ class Line:
         rel = points - self.point
         along = rel @ self.direction
         perp = rel - np.outer(along, self.direction)
-        return np.linalg.norm(perp, axis=1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            # a reading of 1e300 (a gross error) is at distance inf, not a warning
+            return np.linalg.norm(perp, axis=1)
 
     def along(self, points: np.ndarray) -> np.ndarray:
         """Coordinate of each point's foot along the line, mm from the centroid."""
@@ -91,50 +96,57 @@ def fit_with_rejection(
     points: np.ndarray,
     travel: np.ndarray | None = None,
     *,
-    method: str = "robust",
+    method: RejectionMethod = "robust",
     k: float = 3.0,
     max_fraction: float = 0.2,
     threshold_mm: float = 0.02,
     resolution_mm: float = 0.0,
     name: str = "",
 ) -> LineFit:
-    """Repeated fitting that drops gross errors (docs/reference.md §6).
+    """Repeated fitting that drops gross errors: the rule of
+    :mod:`orthod.estimate.rejection` on one run (a batch of one), each line
+    fitted by :func:`best_fit` (SVD) and measured by :meth:`Line.distances`.
 
-    robust: threshold k·s with s the robust RMS distance of the kept points,
-    floored at the readings' resolution; the worst point goes first and the
-    line is refitted, so one gross error cannot drag the line onto good points.
-    fixed: the paper's rule, every point beyond ``threshold_mm`` dropped at
-    each pass. Both remove at most ``max_fraction`` of the points and always
-    keep three.
+    robust: a robust start, then threshold k·s with s the robust RMS distance
+    of the kept points, floored at the readings' resolution; the worst point
+    goes first and the line is refitted. fixed: the paper's rule, every point
+    beyond ``threshold_mm`` dropped at each pass. Both remove at most
+    ``max_fraction`` of the points and always keep three.
     """
     pts = np.asarray(points, dtype=float)
-    n = len(pts)
-    used = np.ones(n, dtype=bool)
     trav = None if travel is None else np.asarray(travel, dtype=float)
-    line = best_fit(pts, trav, name)
+    line = best_fit(pts, trav, name)  # refuses what is no line at all, whatever the rule
     if method == "none":
-        return LineFit(line=line, used=used)
-    budget = min(math.floor(max_fraction * n + 1e-9), n - MIN_POINTS)
-    removed: list[int] = []
-    thr: float | None = None
-    s: float | None = None
-    while True:
-        d = line.distances(pts)
-        if method == "robust":
-            s = max(robust_rms_distance(d[used]), resolution_mm)
-            thr = k * s
-        else:
-            thr = threshold_mm
-        over = np.flatnonzero(used & (d > thr))
-        if len(over) == 0 or len(removed) >= budget:
-            break
-        if method == "robust":
-            drop = [int(over[np.argmax(d[over])])]
-        else:
-            room = budget - len(removed)
-            drop = [int(i) for i in over[np.argsort(-d[over])][:room]]
-        for i in drop:
-            used[i] = False
-            removed.append(i)
-        line = best_fit(pts[used], None if trav is None else trav[used], name)
-    return LineFit(line=line, used=used, rejected=sorted(removed), threshold_mm=thr, noise_mm=s)
+        return LineFit(line=line, used=np.ones(len(pts), dtype=bool))
+
+    def fit(
+        p: np.ndarray, w: np.ndarray, t: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        keep = w[0]
+        ln = best_fit(pts[keep], None if trav is None else trav[keep], name)
+        return ln.point[None], ln.direction[None], np.zeros(1)
+
+    def distances(p: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+        return Line(point=c[0], direction=d[0]).distances(p[0])[None]
+
+    order = trav if trav is not None else np.arange(len(pts), dtype=float)
+    r = rejection.reject(
+        pts[None],
+        order,
+        fit,
+        distances,
+        method=method,
+        k=k,
+        max_fraction=max_fraction,
+        threshold_mm=threshold_mm,
+        resolution_mm=resolution_mm,
+    )
+    used = r.used[0]
+    thr, s = float(r.threshold_mm[0]), float(r.noise_mm[0])
+    return LineFit(
+        line=Line(point=r.centroid[0], direction=r.direction[0]),
+        used=used,
+        rejected=[int(i) for i in np.flatnonzero(~used)],
+        threshold_mm=None if math.isnan(thr) else thr,
+        noise_mm=None if math.isnan(s) else s,
+    )
