@@ -125,8 +125,14 @@ def submit(
         code, results = client.get(f"/v1/runs/{run_id}/results")
         if code == 200:
             from orthod.cli.main import format_summary
+            from orthod.estimate.results import parse_results
 
-            typer.echo(format_summary(results))
+            try:
+                doc = parse_results(results, f"the daemon's results of run {run_id}")
+            except ValueError as exc:
+                _err(str(exc))
+                raise typer.Exit(1) from None
+            typer.echo(format_summary(doc))
     else:
         _, rec = client.get(f"/v1/runs/{run_id}")
         reason = rec.get("reason", "") if isinstance(rec, dict) else ""
