@@ -27,13 +27,16 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 __all__ = [
     "RESULTS_SCHEMA",
+    "AngleDecision",
     "AngleRecord",
     "BudgetComponent",
     "Calibration",
     "Compensation",
     "LineRecord",
     "Results",
+    "RunDecision",
     "UncertaintyBudget",
+    "Verdict",
     "read_results",
     "results_schema",
 ]
@@ -157,6 +160,14 @@ class LineRecord(_Record):
 # ----------------------------------------------------------------- angles
 
 
+class AngleDecision(_Record):
+    """A pair's sequential verdict (``until: decided``): the look that decided it."""
+
+    look: int  # 1-based; the last look taken for a pair still open at the end
+    final: bool
+    k_look: float  # the coverage factor of that look's boundary
+
+
 class AngleRecord(_Record):
     """The included angle of a pair of lines and its verdict (deg)."""
 
@@ -173,6 +184,7 @@ class AngleRecord(_Record):
     coverage_interval_deg: list[float] | None = None
     u_closed_form_deg: float | None = None
     u_drift_deg: float | None = None
+    decision: AngleDecision | None = None  # until: decided runs only
 
 
 # ------------------------------------------------------ uncertainty budget
@@ -299,6 +311,16 @@ class Calibration(_Record):
     below_one: list[str] | None = None
 
 
+class RunDecision(_Record):
+    """How a run with ``until: decided`` stopped (orthod.estimate.decisions)."""
+
+    until: Literal["decided"]
+    looks_planned: int
+    looks_used: int
+    stopped: Literal["decided", "complete"]
+    rule: str
+
+
 class RunRef(_Record):
     name: str
     dir: str
@@ -325,6 +347,7 @@ class Results(_Record):
     drift: dict[str, SensorDrift] | None = None
     calibration: Calibration | None = None
     incomplete: dict[str, int] | None = None  # trajectories with < 3 points
+    decision: RunDecision | None = None  # until: decided runs only
     run: RunRef | None = None
     compensation_applied: CompensationApplied | None = None
     meta: dict[str, Any] | None = None  # orthod.traceability.run_meta

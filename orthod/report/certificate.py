@@ -17,6 +17,8 @@ import math
 from typing import Any
 
 from orthod.estimate.angles import pair_name
+from orthod.estimate.results import Results
+from orthod.report.decision import decision_html, looks_html
 from orthod.report.markup import e, fmt, table, verdict_cell
 from orthod.report.run import RunData, plane_axis, trajectory_groups
 from orthod.report.traceability_section import run_meta, traceability_html
@@ -296,6 +298,15 @@ def certificate_html(run: RunData, partial: list[str] | None) -> str:
         )
     if results is not None and results.get("angles"):
         parts.append("<h2>Squareness</h2>" + squareness_html(results, run.names))
+        typed = Results.model_validate(results)
+        if partial is None:
+            meta_bench = (typed.meta or {}).get("bench") or {}
+            parts.append(
+                decision_html(typed, run_dir=str(run.run_dir), bench_file=meta_bench.get("file"))
+            )
+        looks = looks_html(typed, run.events)
+        if looks:
+            parts.append("<h2>Looks</h2>" + looks)
         parts.append("<h2>Straightness</h2>" + straightness_html(results))
     parts.append("<h2>Traceability</h2>" + traceability_html(run))
     parts.append(
