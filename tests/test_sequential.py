@@ -22,6 +22,7 @@ from orthod.estimate.decisions import (
     sequential_boundaries,
     wrong_crossing_probability,
 )
+from orthod.estimate.results import Results
 from orthod.store import read_events, read_samples
 
 
@@ -201,7 +202,7 @@ def test_resume_continues_the_rounds_without_losing_or_repeating_a_row(
     assert res["decision"]["looks_planned"] == 4
 
 
-def _doc(verdicts: dict[str, tuple[float, float, str]]) -> dict:
+def _doc(verdicts: dict[str, tuple[float, float, str]]) -> Results:
     angles = {
         p: {
             "angle_deg": 90 + dev,
@@ -215,7 +216,9 @@ def _doc(verdicts: dict[str, tuple[float, float, str]]) -> dict:
         }
         for p, (dev, big_u, v) in verdicts.items()
     }
-    return {"angles": angles, "threshold_deg": 0.05, "orthogonal": False, "lines": {}}
+    return Results.model_validate(
+        {"angles": angles, "threshold_deg": 0.05, "orthogonal": False, "lines": {}}
+    )
 
 
 def test_the_summary_states_the_tur_and_the_campaign_that_would_decide_an_undecided_pair() -> None:
