@@ -164,9 +164,11 @@ def test_reply_checksums_are_verified_and_malformed_lines_refused() -> None:
     bad = b"@" + body + b":" + f"{(lrc(body) + 1) % 256:02X}".encode()
     with pytest.raises(FrameError, match="bad checksum"):
         parse_line(bad)
+    # a malformed line on a serial link is a garbled reply: FrameError, asked again
     for text in ("@01 x OK IDLE -- 0", "@01 1 OK", "%01 1 OK IDLE -- 0", "@01 1 3 MAYBE IDLE -- 0"):
-        with pytest.raises(ProtocolError):
+        with pytest.raises(FrameError) as exc:
             parse_line(text)
+        assert exc.value.transient
     assert parse_warnings(parse_line("@01 1 OK IDLE FS 02 FS WR")) == ["FS", "WR"]
     with pytest.raises(ProtocolError, match="counts 3"):
         parse_warnings(parse_line("@01 1 OK IDLE FS 03 FS WR"))

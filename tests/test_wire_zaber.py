@@ -221,3 +221,20 @@ def test_stop_decelerates_at_accel_and_estop_stands_at_once() -> None:
         assert ask(b"/2 1 8 get pos\n").split()[-1] == str(y_at_estop)
         assert x_final - x_at_stop > 100  # it went on, decelerating
         assert ask(b"/1 1 9 get pos\n").split()[4] == "IDLE"
+
+
+def test_dropped_and_garbled_replies_are_retried_and_never_taken_for_an_answer() -> None:
+    faults = ZaberFaults(drop_probability=0.2, corrupt_probability=0.1)
+    with emulator(faults=faults) as e:
+        bus = Bus("zaber", e.url, baudrate=115200, timeout_s=0.05, retries=6)
+        retries: list[dict] = []
+        bus.on_retry = retries.append
+        stage = ZaberStage(bus, axes=axes_for("chain"), poll_interval_s=0.001)
+        for i in range(5):
+            target = (1.0 + i, 2.0 + i, 3.0 + i)
+            stage.move_to(target)
+            assert stage.position() == pytest.approx(target)
+        assert e.positions_usteps() == [5000, 6000, 7000]
+        kinds = {r["error"] for r in retries}
+        assert retries and kinds <= {"DeviceTimeout", "ProtocolError", "FrameError"}
+        bus.close()

@@ -212,9 +212,11 @@ def _split_checksum(text: str) -> str:
 
 
 def parse_line(raw: bytes | str) -> ZaberLine:
-    """One line (reply, info or alert) → :class:`ZaberLine`; ProtocolError when it is none.
+    """One line (reply, info or alert) → :class:`ZaberLine`.
 
-    A bad checksum is a :class:`~drivers.errors.FrameError` (transient).
+    A line that is none of them, or is malformed, or whose checksum does not
+    add up, is a :class:`~drivers.errors.FrameError`: on a serial line that is
+    a garbled reply, and the bus owner asks again (transient).
     """
     if isinstance(raw, bytes):
         try:
@@ -225,21 +227,21 @@ def parse_line(raw: bytes | str) -> ZaberLine:
         text = raw.strip()
     kind = _KINDS.get(text[:1])
     if kind is None:
-        raise ProtocolError(f"not a Zaber reply, info or alert line: {text!r}")
+        raise FrameError(f"not a Zaber reply, info or alert line: {text!r}")
     text_full = text
     text = _split_checksum(text)
     tokens = text[1:].split(" ")
     try:
         device, axis = int(tokens[0]), int(tokens[1])
     except (IndexError, ValueError):
-        raise ProtocolError(f"no device and axis numbers in {text_full!r}") from None
+        raise FrameError(f"no device and axis numbers in {text_full!r}") from None
     rest = tokens[2:]
     message_id: int | None = None
     if kind == "reply":
         if rest and rest[0].isdigit():
             message_id = int(rest.pop(0))
         if len(rest) < 3 or rest[0] not in ("OK", "RJ") or rest[1] not in ("BUSY", "IDLE"):
-            raise ProtocolError(f"malformed reply {text_full!r}")
+            raise FrameError(f"malformed reply {text_full!r}")
         return ZaberLine(
             kind, device, axis, message_id, rest[0], rest[1], rest[2], " ".join(rest[3:]), text_full
         )
@@ -251,7 +253,7 @@ def parse_line(raw: bytes | str) -> ZaberLine:
         )
     # alert: !dd a STATUS WARNING [data]
     if len(rest) < 2 or rest[0] not in ("BUSY", "IDLE"):
-        raise ProtocolError(f"malformed alert {text_full!r}")
+        raise FrameError(f"malformed alert {text_full!r}")
     return ZaberLine(
         kind, device, axis, None, None, rest[0], rest[1], " ".join(rest[2:]), text_full
     )

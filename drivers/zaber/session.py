@@ -22,7 +22,7 @@ from typing import Any
 
 from drivers.base import Clock
 from drivers.bus import Bus
-from drivers.errors import CommandRejected, DeviceTimeout
+from drivers.errors import CommandRejected, DeviceTimeout, FrameError, ProtocolError
 from drivers.zaber.protocol import (
     MAX_MESSAGE_ID,
     TRANSIENT_REJECTIONS,
@@ -95,9 +95,20 @@ class ZaberSession:
         self.bus.write(frame, device=self.name, note=note)
 
     def request(
-        self, device: int, axis: int, command: str, *, timeout_s: float | None = None
+        self,
+        device: int,
+        axis: int,
+        command: str,
+        *,
+        timeout_s: float | None = None,
+        integer: bool = False,
+        validate: Callable[[ZaberLine], object] | None = None,
     ) -> ZaberLine:
         """Send ``command`` to ``device axis`` and return its reply (``OK``).
+
+        ``integer``: the reply's data must be one integer (a position, a
+        setting); one that is not is a garbled reply (FrameError, asked again).
+        ``validate(line)``: a ProtocolError it raises is a garbled reply too.
 
         ``RJ`` raises :class:`ZaberRejected`; no reply within ``timeout_s``
         (default: the bus timeout) raises DeviceTimeout; both after the bus's
@@ -130,6 +141,13 @@ class ZaberSession:
                         f"device {device} axis {axis} rejected {command!r}: "
                         f"RJ {describe_rejection(line.data)}",
                     )
+                if integer and not line.data.lstrip("-").isdigit():
+                    raise FrameError(f"garbled reply {line.text!r}: expected an integer")
+                if validate is not None:
+                    try:
+                        validate(line)
+                    except ProtocolError as exc:
+                        raise FrameError(f"garbled reply: {exc.reason}") from None
                 return line
 
         return self.bus.request(frame, read_reply, device=self.name, describe=describe)

@@ -223,7 +223,9 @@ class ZaberStage(ZaberSession, Stage):
 
     def _ask(self, a: str, command: str, *, timeout_s: float | None = None) -> ZaberLine:
         ax = self.axes[a]
-        return self.request(ax.device, ax.axis, command, timeout_s=timeout_s)
+        # a get answers one integer (pos, a setting): anything else is a garbled reply
+        integer = command.startswith("get ")
+        return self.request(ax.device, ax.axis, command, timeout_s=timeout_s, integer=integer)
 
     def _where(self, a: str) -> str:
         return f"axis {a} ({self.axes[a].address})"
@@ -328,7 +330,10 @@ class ZaberStage(ZaberSession, Stage):
 
     # -- warnings --------------------------------------------------------------------
     def _warnings(self, a: str, *, clear: bool = False) -> list[str]:
-        line = self._ask(a, "warnings clear" if clear else "warnings")
+        ax = self.axes[a]
+        line = self.request(
+            ax.device, ax.axis, "warnings clear" if clear else "warnings", validate=parse_warnings
+        )
         return parse_warnings(line)
 
     def mark_position_lost(self, reason: str) -> None:
