@@ -520,7 +520,8 @@ class ZaberStage(ZaberSession, Stage):
             for a in AXES:
                 if goal[a] != start[a]:
                     self._ask(a, f"move abs {goal[a]}")
-            self._wait_idle(dict(goal), timeout, f"move abs to {goal}")
+            where = ", ".join(f"{a} {goal[a]}" for a in AXES)
+            self._wait_idle(dict(goal), timeout, f"the move to microsteps {where}")
         finally:
             self._end_motion()
 
