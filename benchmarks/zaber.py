@@ -26,7 +26,7 @@ from pathlib import Path
 import yaml
 
 from drivers.bus import Bus
-from drivers.grbl import GrblStage
+from drivers.grbl.stage import GrblStage
 from drivers.zaber.stage import ZaberAxis, ZaberStage
 from sim_backends.bench import BenchModel
 from sim_backends.config import SimConfig
