@@ -130,7 +130,8 @@ stage:
 # Warnings are read by their meaning: a stall (FS), an unexpected limit (WL) or
 # an encoder fault (FQ) mid-move ends the move at once (exit 1, naming the
 # axis), the other axes stopped with `stop`; the next connect clears the
-# warning and says so in the run's events. A disabled driver (FD, FO, FH) is
+# warning, homes every axis (the position may be off by what slipped) and says
+# so in the run's events. A disabled driver (FD, FO, FH) is
 # refused, never re-enabled behind the operator. Every stop (Ctrl-C, SIGTERM,
 # an abort, a fault) is `stop` on every axis (decelerate, keep the position);
 # `estop` only when an axis is still moving after its deceleration bound.
