@@ -286,3 +286,22 @@ def test_the_daemon_reads_moves_runs_and_aborts_through_the_zaber_driver(
     assert not slow.busy()
     assert any(r.endswith(" stop") for r in slow.received)
     assert not any("estop" in r for r in slow.received)
+
+
+def test_the_shipped_zaber_bench_loads_and_opens_a_zaber_stage_on_its_bus() -> None:
+    from drivers.zaber.config import ZaberConfig
+    from orthod.config import BenchConfig, load_bench
+
+    cfg = load_bench(ROOT / "configs" / "bench-hardware-zaber.yaml")
+    assert isinstance(cfg.stage, ZaberConfig)
+    assert {a: (c.device, c.axis) for a, c in cfg.stage.axes.items()} == {
+        "x": (1, 1),
+        "y": (2, 1),
+        "z": (3, 1),
+    }
+    assert cfg.stage.axes["x"].microstep_mm == pytest.approx(0.000047625)
+    assert cfg.stage.bus == "zaber" and cfg.buses["zaber"].baudrate == 115200
+    bad = yaml.safe_load((ROOT / "configs" / "bench-hardware-zaber.yaml").read_text())
+    bad["stage"]["axes"]["z"] = {"device": 1, "axis": 1, "microstep_mm": 0.001}
+    with pytest.raises(Exception, match="x and z are both device 1 axis 1"):
+        BenchConfig.model_validate(bad)
