@@ -75,6 +75,10 @@ def read_applied(run_dir: Path) -> dict[str, Any] | None:
         return None
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
+        if isinstance(doc, dict) and "firmware" in doc:
+            # a verification run through the controller's own skew correction
+            fw = {p: float(doc["firmware"][p]) for p in ("xy", "xz", "yz")}
+            return {k: v for k, v in doc.items() if k in ("profile", "run")} | {"firmware": fw}
         np.asarray(doc["matrix"], dtype=float).reshape(3, 3)
         return {"run": str(doc["run"]), "matrix": doc["matrix"]}
     except (OSError, ValueError, KeyError, TypeError) as exc:

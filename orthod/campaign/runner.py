@@ -7,6 +7,7 @@ directory and the same results.
 from __future__ import annotations
 
 import json
+import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -15,7 +16,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from drivers.base import Bench
+from drivers.base import Bench, Stage
 from drivers.errors import DeviceError, SensorOutOfRange
 from orthod.campaign.bench_access import open_bench
 from orthod.campaign.plan import (
@@ -42,6 +43,7 @@ from orthod.config import (
 from orthod.errors import EstimationError, RunFailed, StorageError, UserInputError
 from orthod.estimate.analysis import analyze
 from orthod.locks import BenchLock, bench_keys, lock_bench
+from orthod.machine.firmware import FirmwareSkew, from_applied
 from orthod.machine.transform import RunCompensation
 from orthod.store import (
     RunStore,
@@ -86,7 +88,7 @@ def resumed_time_s(store: RunStore, rows: list[Sample], *, simulated: bool) -> f
     return last
 
 
-def plan_or_raise(loaded: LoadedCampaign, compensation: RunCompensation | None = None) -> Plan:
+def plan_or_raise(loaded: LoadedCampaign, compensation: Compensation | None = None) -> Plan:
     command_for = compensation.command_for if compensation is not None else None
     plan = check_campaign(loaded.campaign, loaded.bench, command_for)
     # a measurement (not a simulation study) needs lines the sensors can resolve
@@ -98,12 +100,18 @@ def plan_or_raise(loaded: LoadedCampaign, compensation: RunCompensation | None =
     return plan
 
 
-def compensation_applied(comp: RunCompensation) -> dict:
-    """results.json's record of a verification run's compensation (docs/reference.md §4)."""
+#: a verification run's compensation: another run's C, or the controller's own skew
+Compensation = RunCompensation | FirmwareSkew
+
+
+def compensation_applied(comp: Compensation) -> dict:
+    """results.json's record of a verification run's compensation (docs/reference.md §4, §12)."""
+    if isinstance(comp, FirmwareSkew):
+        return comp.applied()
     return {"run": comp.run, "matrix": comp.matrix.tolist()}
 
 
-def resumed_compensation(resume_dir: Path, given: RunCompensation | None) -> RunCompensation | None:
+def resumed_compensation(resume_dir: Path, given: Compensation | None) -> Compensation | None:
     """The compensation a resumed run continues with: the one it started with.
 
     A --compensation that differs from it, or one given to resume a run that
@@ -118,8 +126,21 @@ def resumed_compensation(resume_dir: Path, given: RunCompensation | None) -> Run
                 "resume it without --compensation"
             )
         return None
+    firmware = from_applied(applied)
+    if firmware is not None or isinstance(given, FirmwareSkew):
+        if firmware is None or not isinstance(given, FirmwareSkew):
+            raise UserInputError(
+                f"--resume {resume_dir}: resume it with the --compensation it started with "
+                f"({'firmware' if firmware is not None else applied.get('run')})"
+            )
+        if not firmware.same_as(given.factors):
+            raise UserInputError(
+                f"--resume {resume_dir}: the run started with the firmware skew "
+                f"{firmware.describe()}; the controller now has {given.describe()}"
+            )
+        return firmware
     matrix = np.asarray(applied["matrix"], dtype=float)
-    if given is not None and (
+    if isinstance(given, RunCompensation) and (
         given.run != applied["run"] or not np.array_equal(given.matrix, matrix)
     ):
         raise UserInputError(
@@ -359,7 +380,7 @@ def execute(
     bench: Bench | None = None,
     interrupted_status: RunStatus = "interrupted",
     run_dir: Path | None = None,
-    compensation: RunCompensation | None = None,
+    compensation: Compensation | None = None,
 ) -> RunOutcome:
     """Run (or resume) a campaign. Raises UserInputError before anything moves.
 
@@ -399,6 +420,7 @@ def execute(
     control = control or RunControl()
     status: RunStatus = "failed"
     reason = ""
+    refused = False  # refused before anything moved: a directory made here goes again
     hooked = False
     previous_hook = None
     try:
@@ -422,6 +444,16 @@ def execute(
             # time goes on from the run's, so it drifts on and draws fresh noise
             bench.resume_at(time_offset_s)
         stage = bench.stage
+        if stage is not None:
+            try:
+                refusal = firmware_refusal(stage, compensation)
+            except DeviceError as exc:
+                store.event("stop", status="failed", reason=str(exc))
+                raise RunFailed(f"cannot read the controller's skew correction: {exc}") from exc
+            if refusal:
+                store.event("stop", status="failed", reason=refusal)
+                refused = True
+                raise UserInputError(refusal)
         hooked = stage is not None and hasattr(stage, "on_event")
         if stage is not None:
             # Ctrl-C or an abort stops the stage from the first move on (pre-flight included)
@@ -429,7 +461,11 @@ def execute(
         if hooked:
             previous_hook = stage.on_event  # type: ignore[union-attr]
             stage.on_event = lambda info: store.event(str(info.pop("event")), **info)  # type: ignore[union-attr]
-        extra: dict[str, Any] = {} if compensation is None else {"compensation": compensation.run}
+        extra: dict[str, Any] = {}
+        if isinstance(compensation, FirmwareSkew):
+            extra = {"compensation": "firmware", "firmware": compensation.applied()["firmware"]}
+        elif compensation is not None:
+            extra = {"compensation": compensation.run}
         store.event(
             "start" if resume_dir is None else "resume_run",
             campaign=campaign.name,
@@ -493,8 +529,80 @@ def execute(
         store.close()
         if owns_bench and bench is not None:
             bench.close()
+        if refused and resume_dir is None and run_dir is None:
+            shutil.rmtree(store.path, ignore_errors=True)
         if bench_lock is not None:
             bench_lock.release()
+
+
+def firmware_in_force(loaded: LoadedCampaign, runs_dir: Path | None = None) -> FirmwareSkew:
+    """The skew correction the campaign's controller has in force, for a verification run
+    through it (``--compensation firmware``); exit 2 when there is none.
+
+    Opens the bench under its lock, reads, closes: nothing moves. ``runs_dir``
+    (default the campaign's output) is searched for the run the factors came
+    from (:func:`orthod.machine.firmware.measured_run_of`).
+    """
+    from orthod.machine.firmware import measured_run_of
+
+    lock = lock_bench(loaded.bench.name, bench_keys(loaded.bench, loaded.bench_path, loaded.path))
+    try:
+        try:
+            bench = open_bench(loaded.bench)
+        except DeviceError as exc:
+            raise RunFailed(f"cannot open the bench: {exc}") from exc
+        try:
+            if bench.stage is None:
+                raise UserInputError(f"{loaded.path}: bench: --compensation firmware needs a stage")
+            try:
+                held = bench.stage.firmware_compensation()
+            except DeviceError as exc:
+                raise RunFailed(f"cannot read the controller's skew correction: {exc}") from exc
+            controller = bench.stage.controller_name
+        finally:
+            bench.close()
+    finally:
+        lock.release()
+    if held is None:
+        raise UserInputError(
+            f"--compensation firmware: the {controller} of bench {loaded.bench.name!r} has no "
+            "skew correction in force; put a run's there first: orthod apply RUN_DIR BENCH.yaml"
+        )
+    skew = FirmwareSkew(held.factors(), profile=held.profile, clear_hint=held.clear_hint)
+    where = runs_dir if runs_dir is not None else Path(loaded.campaign.output.dir)
+    return FirmwareSkew(skew.factors, profile=skew.profile, run=measured_run_of(skew, where))
+
+
+def firmware_refusal(stage: Stage, compensation: Compensation | None) -> str:
+    """Why a run cannot start with the skew correction the controller has in force
+    ("" when it can), docs/reference.md §12.
+
+    A measurement must see the raw machine, so a skew in force is refused
+    unless this is the verification run through it (``--compensation
+    firmware``), which in turn needs the very factors it planned with.
+    """
+    in_force = stage.firmware_compensation()
+    if isinstance(compensation, FirmwareSkew):
+        if in_force is None:
+            return (
+                f"--compensation firmware: the {stage.controller_name} has no skew correction "
+                "in force; put one there first (orthod apply RUN_DIR BENCH.yaml)"
+            )
+        if not compensation.same_as(in_force.factors()):
+            return (
+                f"--compensation firmware: the skew in force changed since the run was "
+                f"planned (planned {compensation.describe()})"
+            )
+        return ""
+    if in_force is None:
+        return ""
+    held = FirmwareSkew(in_force.factors(), profile=in_force.profile)
+    return (
+        f"the {stage.controller_name} has a skew correction in force ({held.describe()}): "
+        "a measurement must see the raw machine. Clear it with "
+        f"{in_force.clear_hint or 'the controller'}, then run again; or measure through it "
+        "(the verification run): orthod run CAMPAIGN.yaml --compensation firmware"
+    )
 
 
 def build_report_safely(run_dir: Path) -> str:

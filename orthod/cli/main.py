@@ -31,6 +31,7 @@ LAZY_COMMANDS: dict[str, tuple[str, str]] = {
     "abort": ("orthod.daemon.cli", "abort"),
     "export": ("orthod.cli.compensation", "export"),
     "compensate": ("orthod.cli.compensation", "compensate"),
+    "apply": ("orthod.cli.apply", "apply"),
 }
 
 
@@ -175,7 +176,8 @@ def run(
         Path | None,
         typer.Option(
             "--compensation",
-            help="verification run: command every target t (O-XGH) as C·t of this run",
+            help="verification run: command every target t (O-XGH) as C·t of this run; "
+            "'firmware': through the skew correction the controller has in force",
         ),
     ] = None,
 ) -> None:
@@ -185,8 +187,14 @@ def run(
     from orthod.config import load_campaign
 
     loaded = load_campaign(campaign)
-    comp = None
-    if compensation is not None:
+    comp: Any = None
+    if compensation is not None and str(compensation) == "firmware":
+        # the verification run through the controller's own skew correction (§12)
+        from orthod.campaign.runner import firmware_in_force
+
+        comp = firmware_in_force(loaded)
+        err(f"verification run through the firmware's skew correction: {comp.describe()}")
+    elif compensation is not None:
         from orthod.machine.transform import load_compensation
 
         comp = load_compensation(compensation)

@@ -102,6 +102,25 @@ class MoveOut(BaseModel):
     stage: dict[str, float]
 
 
+class CompensationIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    run: str = Field(description="id of a completed run whose results.json holds a compensation")
+    profile: str | None = Field(None, description="profile name (default orthod_<run id>)")
+    save: bool = Field(
+        False, description="SAVE_CONFIG: keep it in printer.cfg (Klipper restarts, homing lost)"
+    )
+
+
+class CompensationOut(BaseModel):
+    controller: str = Field(description="the bench's stage driver (klipper)")
+    profile: str
+    in_force: dict[str, float] = Field(description="xy, xz, yz read back from the controller")
+    saved: bool
+    before: dict[str, float] | None = Field(description="in force before; null: none")
+    run: str
+
+
 class ReadingsOut(BaseModel):
     sensors: dict[str, float | None] | None = Field(
         None, description="mm per sensor; null when out of range"
@@ -320,6 +339,25 @@ def create_app(
         """
         plan = await asyncio.to_thread(daemon.plan_move, req.to_mm, req.frame, req.compensation)
         return await _await(daemon.move(plan), "move")
+
+    @app.post(
+        "/v1/stage/compensation",
+        response_model=CompensationOut,
+        dependencies=write_auth,
+        responses={
+            409: {"description": "a run is active"},
+            422: {"description": "no such run, or a controller that cannot hold a compensation"},
+        },
+    )
+    async def apply_compensation(req: CompensationIn) -> dict[str, Any]:
+        """Write run ``run``'s skew correction into the controller and read it back
+        (``orthod apply``, docs/reference.md §12); 200 with what is in force before and after.
+
+        A controller that cannot hold one (GRBL, Zaber) is 422 pointing to ``orthod
+        compensate``. ``save`` makes Klipper write printer.cfg and restart.
+        """
+        fut = await asyncio.to_thread(daemon.apply_compensation, req.run, req.profile, req.save)
+        return await _await(fut, "applying the compensation")
 
     add_page(app, daemon, read_auth=read_auth, write_auth=write_auth, campaigns_dir=campaigns_dir)
     app.add_middleware(NoStore)

@@ -47,6 +47,7 @@ from orthod.daemon.runs import RunRecord, count_sample_rows, created_from_dir_na
 from orthod.daemon.worker import BenchWorker
 from orthod.errors import ConfigError, RunFailed, StorageError, UserInputError
 from orthod.locks import BenchLock
+from orthod.machine.firmware import apply_to_controller
 from orthod.machine.transform import RunCompensation, load_compensation
 from orthod.store import atomic_write_text, campaign_text, new_run_dir, storage_error
 from orthod.yamlio import load_yaml
@@ -437,6 +438,30 @@ class Daemon:
             # name the run, never where the runs directory is
             why = str(exc).replace(str(self.runs_dir.resolve()), "").replace(str(self.runs_dir), "")
             raise Invalid(f"compensation: run {run_id!r}: {why}", field="compensation") from None
+
+    def apply_compensation(
+        self, run_id: str, profile: str | None, save: bool
+    ) -> Future[dict[str, Any]]:
+        """``POST /v1/stage/compensation``: the run's skew factors into the bench's controller
+        (``orthod apply``), read back; 422 for a controller that cannot hold them."""
+        comp = self.compensation(run_id)
+        stage_cfg = self.bench_cfg.stage
+        controller = stage_cfg.driver if stage_cfg is not None else "simulated"
+        self._hardware_request("applying a compensation")
+
+        def job(bench: Bench) -> dict[str, Any]:
+            if bench.stage is None:
+                raise Invalid("the daemon's bench has no stage", field="run")
+            try:
+                done = apply_to_controller(
+                    bench.stage, comp, controller=controller, profile=profile, save=save
+                )
+            except UserInputError as exc:
+                field = "profile" if "--profile" in str(exc) else "run"
+                raise Invalid(str(exc), field=field) from None
+            return done.as_json()
+
+        return self._track(self.worker.submit(job))
 
     def move(self, plan: MovePlan) -> Future[dict[str, Any]]:
         """``POST /v1/stage/move``: queue the checked move to the worker."""

@@ -30,13 +30,43 @@ def verification_html(run_dir: Path, results: dict, table: Any, e: Any, verdict:
     applied = results.get("compensation_applied")
     if not isinstance(applied, dict):
         return ""
-    run_id = str(applied.get("run", ""))
-    before, note = _load_before(Path(run_dir), run_id)
-    head = (
-        f"<p>This is a verification run: every planned target t (O-XGH, origin at machine "
-        f"zero) was commanded as C·t with the compensation of run <b>{e(run_id)}</b>, so the "
-        "angles below are those of the compensated axes; a square machine reads 90° within U.</p>"
-    )
+    run_id = str(applied.get("run") or "")
+    firmware = applied.get("firmware")
+    if isinstance(firmware, dict):
+        # through the controller's own skew correction (docs/reference.md §12)
+        if run_id:
+            before, note = _load_before(Path(run_dir), run_id)
+        else:
+            before, note = None, "no run beside this one records applying these factors"
+        profile = str(applied.get("profile") or "")
+        factors = "".join(
+            f"<li>{e(p)} = {e(f'{float(firmware[p]):+.9f}')}</li>"
+            for p in ("xy", "xz", "yz")
+            if p in firmware
+        )
+        head = (
+            "<p>This is a verification run through the firmware's skew correction: every "
+            "planned target t (O-XGH, origin at machine zero) was sent to the controller as "
+            "the G-code position t, and the controller's own transform moved the axes. The "
+            "factors in force during the run"
+            + (f" (profile <b>{e(profile)}</b>)" if profile else "")
+            + f":</p><ul>{factors}</ul>"
+            + (
+                f"<p>They were measured in run <b>{e(run_id)}</b> (before, below); "
+                if run_id
+                else "<p>"
+            )
+            + "the angles after are those of the compensated axes; a square machine reads "
+            "90° within U.</p>"
+        )
+    else:
+        before, note = _load_before(Path(run_dir), run_id)
+        head = (
+            f"<p>This is a verification run: every planned target t (O-XGH, origin at machine "
+            f"zero) was commanded as C·t with the compensation of run <b>{e(run_id)}</b>, so "
+            "the angles below are those of the compensated axes; a square machine reads 90° "
+            "within U.</p>"
+        )
 
     def cell(a: dict | None) -> list[str]:
         if not isinstance(a, dict):

@@ -716,6 +716,30 @@ function fileLink(run, name, parent) {
   return a;
 }
 
+function skewText(f) {
+  if (!f) return "none";
+  return ["xy", "xz", "yz"].map((p) => `${p} ${f[p] >= 0 ? "+" : ""}${f[p].toFixed(9)}`).join(", ");
+}
+
+async function applyToController(run, button, out) {
+  button.disabled = true;
+  out.textContent = "writing the skew correction into the controller…";
+  try {
+    const r = await api("POST", "/v1/stage/compensation", { run: run.id });
+    if (r.status === 200) {
+      const d = r.doc;
+      out.textContent = `before: ${skewText(d.before)}; in force now: ${skewText(d.in_force)} ` +
+        `(profile ${d.profile}${d.saved ? ", saved" : ", this session"})`;
+    } else {
+      out.textContent = "not applied: " + errorText(r.doc);
+    }
+  } catch (e) {
+    out.textContent = "not applied: " + e.message;
+  } finally {
+    button.disabled = false;
+  }
+}
+
 async function loadHistory() {
   const r = await api("GET", "/v1/history");
   if (r.status !== 200) return;
@@ -741,6 +765,12 @@ async function loadHistory() {
     for (const f of ["report.html", "results.json"]) if (run.files.includes(f)) fileLink(run, f, files);
     if (run.compensation && run.state === "completed") {
       el("option", { value: run.id }, `${run.name} (${run.id})`, comp);
+      if (state.bench && state.bench.stage) {
+        // write this run's skew correction into the controller (orthod apply), show before/after
+        const b = el("button", { type: "button", class: "apply", "data-run": run.id }, "Apply to the controller", files);
+        const out = el("span", { role: "status", class: "apply-result", "aria-label": `applied ${run.id}` }, "", files);
+        b.addEventListener("click", () => applyToController(run, b, out));
+      }
     }
   }
   comp.value = keep;
