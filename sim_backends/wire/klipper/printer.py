@@ -310,6 +310,14 @@ class KlippyHost:
             now = self.clock.now()
             while self.queue:
                 mv = self.queue[0]
+                if mv.alarm_at is not None and now >= mv.t0 + mv.alarm_at:
+                    # the injected fault: the MCU shuts down here, mid-move
+                    here = mv.position(mv.t0 + mv.alarm_at)
+                    self._land(here)
+                    self.kin = here
+                    self.queue = []
+                    self.shutdown(self.faults.shutdown_message)
+                    return
                 if now < mv.t0 + mv.duration:
                     break
                 self._land(mv.target)
@@ -383,21 +391,7 @@ class KlippyHost:
         self.queue.append(mv)
         self.kin = kin_target.copy()
         if self.faults.shutdown_at_move == self.moves:
-            self._arm_fault(mv)
-
-    def _arm_fault(self, mv: Move) -> None:
-        """The fault trips half-way through this move (an MCU shutdown in motion)."""
-        at = mv.t0 + 0.5 * mv.duration
-        reason = self.faults.shutdown_message
-
-        def trip() -> None:
-            while self.clock.now() < at and self.state == "ready":
-                time.sleep(0.002)
-            with self._lock:
-                if self.state == "ready":
-                    self.shutdown(reason)
-
-        threading.Thread(target=trip, name="klipper-fault", daemon=True).start()
+            mv.alarm_at = 0.5 * mv.duration  # half-way through this move
 
     @staticmethod
     def _move_error(text: str, q: np.ndarray) -> str:
