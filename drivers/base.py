@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from drivers.errors import DeviceError, StageError, TravelLimitError
+from drivers.errors import CompensationNotHeld, DeviceError, StageError, TravelLimitError
 
 Axis = Literal["x", "y", "z"]
 SensorName = Literal["a", "b", "c"]
@@ -189,6 +189,27 @@ class StageLimits:
         return box or None
 
 
+@dataclass(frozen=True)
+class FirmwareCompensation:
+    """A skew correction a controller applies to every move itself (Klipper's
+    ``skew_correction``, Marlin's M852), in the factors of docs/reference.md §9:
+    the controller sends a G-code position r to x − y·xy − z·(xz − xy·yz),
+    y − z·yz, z (dimensionless factors).
+
+    ``profile``: the name the controller keeps them under ("" when none);
+    ``clear_hint``: how to take them out of force, in the controller's words.
+    """
+
+    xy: float
+    xz: float
+    yz: float
+    profile: str = ""
+    clear_hint: str = ""
+
+    def factors(self) -> dict[str, float]:
+        return {"xy": self.xy, "xz": self.xz, "yz": self.yz}
+
+
 class Stage(ABC):
     """A three-axis positioning stage commanded in machine coordinates (O-XYZ, mm).
 
@@ -338,6 +359,29 @@ class Stage(ABC):
             sink({"event": kind, "device": self.name, **fields})
         except Exception:  # a logging hook must not change what the stage does
             pass
+
+    def firmware_compensation(self) -> FirmwareCompensation | None:
+        """The skew correction the controller applies to every move now, read from it
+        (may talk to it; nothing moves). Default: None, the controller applies none.
+
+        With one in force, :meth:`position` and :meth:`move_to` stay in machine
+        coordinates; orthod refuses a measurement through it unless it is the
+        verification run (docs/reference.md §12).
+        """
+        return None
+
+    def hold_compensation(
+        self, factors: Mapping[str, float], *, profile: str, save: bool
+    ) -> FirmwareCompensation:
+        """Put a skew correction (``factors``: xy, xz, yz) in force in the controller, under
+        the name ``profile``, persistently with ``save`` (which may restart the
+        controller); returns what it then reads back. Nothing moves.
+
+        Default: the controller cannot hold one: CompensationNotHeld.
+        """
+        raise CompensationNotHeld(
+            f"the {self.controller_name} holds no skew correction of its own", device=self.name
+        )
 
     def check_target(self, target: Vec3) -> None:
         """Refuse a target outside ``travel_mm`` before anything is sent (TravelLimitError)."""

@@ -232,3 +232,8 @@ class TravelLimitError(StageError):
             f"[{limits[0]:g}, {limits[1]:g}]",
             **kw,
         )
+
+
+class CompensationNotHeld(StageError):
+    """The controller cannot hold a skew correction of its own (GRBL, Zaber): the G-code
+    has to carry the compensation instead (``orthod compensate``)."""

@@ -55,6 +55,7 @@ DRIVERS: dict[str, Registration] = {
     "modbus-counter": Registration("encoders", "drivers.counter_config:ModbusCounterConfig", "drivers.counter:ModbusCounter.from_config"),
     "dro-ascii": Registration("encoders", "drivers.dro_config:DroAsciiConfig", "drivers.dro:DroAscii.from_config"),
     "grbl": Registration("stage", "drivers.grbl.config:GrblConfig", "drivers.grbl.stage:GrblStage.from_config"),
+    "klipper": Registration("stage", "drivers.klipper.config:KlipperConfig", "drivers.klipper.stage:KlipperStage.from_config"),
 }
 # fmt: on
 

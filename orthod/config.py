@@ -29,7 +29,7 @@ from pydantic_core import PydanticCustomError
 from drivers.config import KNOWN_DRIVERS as KNOWN_DRIVERS
 from drivers.config import BusConfig, EncodersConfig, SensorsConfig, StageConfig
 from drivers.settings import StageSettings
-from orthod.errors import ConfigError
+from orthod.errors import ConfigError, UserInputError
 from orthod.estimate.angles import pair_name
 
 # The analysis models live with the estimator, which imports no device code;
@@ -193,7 +193,15 @@ class BenchConfig(_Strict):
 
     @property
     def travel_mm(self) -> dict[str, tuple[float, float]]:
-        return {k: (float(v[0]), float(v[1])) for k, v in self.stage_settings.travel_mm.items()}
+        travel = self.stage_settings.travel_mm
+        if travel is None:
+            # a controller that states its own box (Klipper's axis_minimum/maximum) may
+            # leave it out for `devices`; planning needs it before anything is opened
+            raise UserInputError(
+                f"bench {self.name!r}: stage.travel_mm: give the travel (the controller's "
+                "own box is read only once it is opened; `orthod devices read` shows it)"
+            )
+        return {k: (float(v[0]), float(v[1])) for k, v in travel.items()}
 
     @property
     def sample_period_s(self) -> float:

@@ -21,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
-from drivers.base import StageLimits
+from drivers.base import AxisLimits, StageLimits
 from drivers.grbl.settings import GrblSettings
 
 if TYPE_CHECKING:  # the settings model imports this table, not the reverse
@@ -60,10 +60,38 @@ def _grbl_limits(stage: SimStageConfig) -> StageLimits:
     return grbl_settings(stage).limits(f"sim.stage.steps_per_mm {stage.steps_per_mm:g}")
 
 
-#: controller name -> what it reports for a physical stage. The zaber and
-#: klipper rows come with their wire emulators.
+def _klipper_limits(stage: SimStageConfig) -> StageLimits:
+    """What the emulated Klipper (:func:`sim_backends.wire.klipper.klipper_config`) reports:
+    one microstep = 1/steps_per_mm (configfile.settings), max_velocity and max_accel the
+    stage's (Z the same), the box its travel (position_min/position_max, always enforced)."""
+    axes = [
+        AxisLimits(
+            step_mm=1.0 / stage.steps_per_mm,
+            max_rate_mm_min=stage.max_rate_mm_min,
+            accel_mm_s2=stage.accel_mm_s2,
+            box_mm=(float(lo), float(hi)),
+        )
+        for lo, hi in (stage.travel_mm[a] for a in ("x", "y", "z"))
+    ]
+    return StageLimits(
+        x=axes[0],
+        y=axes[1],
+        z=axes[2],
+        controller="Klipper",
+        source=f"sim.stage.steps_per_mm {stage.steps_per_mm:g} (Klipper's rotation_distance / "
+        "(full_steps_per_rotation × microsteps))",
+        rate_settings=("max_velocity", "max_velocity", "max_z_velocity"),
+        box_name="Klipper's axis_minimum/axis_maximum box",
+        box_note="(position_min/position_max of its steppers); Klipper refuses a move "
+        "outside it with 'Move out of range'",
+    )
+
+
+#: controller name -> what it reports for a physical stage. The zaber row comes
+#: with its wire emulator.
 SIM_CONTROLLERS: dict[str, SimController] = {
     "grbl": SimController(limits=_grbl_limits),
+    "klipper": SimController(limits=_klipper_limits),
 }
 
 

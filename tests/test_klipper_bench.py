@@ -8,7 +8,6 @@ and drives it with orthod's commands through the real ``klipper`` driver.
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import subprocess
@@ -120,7 +119,16 @@ def test_sigterm_stops_the_move_without_an_emergency_stop(tmp_path: Path) -> Non
     wire, path = _serve(tmp_path, _sim() | {"time_scale": 1.0})
     try:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "orthod.cli.main", "devices", "move", str(path), "--to", "0,25,25"],
+            [
+                sys.executable,
+                "-m",
+                "orthod.cli.main",
+                "devices",
+                "move",
+                str(path),
+                "--to",
+                "0,25,25",
+            ],
             cwd=tmp_path,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -156,6 +164,26 @@ def _results(tmp_path: Path, name: str) -> dict[str, Any]:
     return json.loads((_run_dir(tmp_path, name) / "results.json").read_text())
 
 
+def test_the_demo_through_the_klipper_driver_agrees_with_the_in_process_sim(
+    tmp_path: Path, cli, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    wire, bench = _serve(tmp_path, _sim())
+    try:
+        code, _, err = cli("run", str(demo_campaign(tmp_path, bench, "wire", settle_s=0.0)))
+        assert code == 0, err
+    finally:
+        wire.stop()
+    inproc = demo_campaign(tmp_path, ROOT / "configs" / "bench-sim.yaml", "inproc")
+    assert cli("run", str(inproc))[0] == 0
+    wire_res, sim_res = _results(tmp_path, "wire"), _results(tmp_path, "inproc")
+    for pair in ("xy", "xz", "yz"):
+        a, b = wire_res["angles"][pair], sim_res["angles"][pair]
+        assert abs(a["angle_deg"] - b["angle_deg"]) < max(a["U_deg"], b["U_deg"]), pair
+    for line in ("x", "y", "z"):
+        assert wire_res["lines"][line]["points"] == 25
+
+
 def test_measure_apply_verify_on_a_klipper_bench(
     tmp_path: Path, cli, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -163,57 +191,63 @@ def test_measure_apply_verify_on_a_klipper_bench(
 
     monkeypatch.chdir(tmp_path)
     wire, bench = _serve(tmp_path, _sim())
+    runs = tmp_path / "runs" / "measure"
+
+    def campaign(name: str) -> Path:
+        path = demo_campaign(tmp_path, bench, name, settle_s=0.0, points=12)
+        doc = yaml.safe_load(path.read_text())
+        doc["output"]["dir"] = str(runs)  # one runs directory, as at the bench
+        path.write_text(yaml.safe_dump(doc, sort_keys=False))
+        return path
+
     try:
         host = wire.klipper.host_state
-        # 1. measure the raw machine (and the same campaign in-process, for comparison)
-        measure = demo_campaign(tmp_path, bench, "measure", settle_s=0.0)
-        code, _, err = cli("run", str(measure))
+        # 1. measure the raw machine
+        code, _, err = cli("run", str(campaign("measure")))
         assert code == 0, err
-        inproc = demo_campaign(tmp_path, ROOT / "configs" / "bench-sim.yaml", "inproc")
-        assert cli("run", str(inproc))[0] == 0
-        wire_res, sim_res = _results(tmp_path, "measure"), _results(tmp_path, "inproc")
-        for pair in ("xy", "xz", "yz"):
-            a, b = wire_res["angles"][pair], sim_res["angles"][pair]
-            # the demo through the Klipper driver agrees with the in-process sim within U
-            assert abs(a["angle_deg"] - b["angle_deg"]) < math.hypot(a["U_deg"], b["U_deg"])
+        (run,) = runs.iterdir()
 
-        # 2. apply: the factors in force are the run's, to 1e-9
-        run = _run_dir(tmp_path, "measure")
+        # 2. apply: the factors in force are the run's M12/M22, M13/M33, M23/M33, to 1e-9
         code, out, err = cli("apply", str(run), str(bench), "--json")
         assert code == 0, err
         doc = json.loads(out)
-        f = load_compensation(run).factors()
         m = load_compensation(run).axes
         expected = {"xy": m[0, 1] / m[1, 1], "xz": m[0, 2] / m[2, 2], "yz": m[1, 2] / m[2, 2]}
         for pair in ("xy", "xz", "yz"):
             assert host.skew[pair] == pytest.approx(expected[pair], abs=1e-9)
-            assert doc["in_force"][pair] == pytest.approx(getattr(f, pair), abs=1e-9)
+            assert doc["in_force"][pair] == pytest.approx(expected[pair], abs=1e-9)
         assert doc["controller"] == "klipper" and doc["saved"] is False
         assert doc["profile"] == "orthod_" + run.name.replace(".", "_").replace("-", "_")
         assert doc["before"] is None
+        assert host.profile_name == doc["profile"]
 
         # 3. a plain run with the skew in force is refused, naming it and the way out
-        again = demo_campaign(tmp_path, bench, "again", settle_s=0.0)
-        code, _, err = cli("run", str(again))
+        code, _, err = cli("run", str(campaign("again")))
         assert code == 2
         assert "skew correction in force" in err and "SET_SKEW CLEAR=1" in err
-        assert not (tmp_path / "runs" / "again").exists() or not any(
-            (tmp_path / "runs" / "again").iterdir()
-        )
+        assert f"{expected['xy']:+.9f}" in err
+        assert list(runs.iterdir()) == [run]  # no run directory left behind
 
         # 4. the verification run through the firmware's correction
-        verify = demo_campaign(tmp_path, bench, "verify", settle_s=0.0)
-        code, _, err = cli("run", str(verify), "--compensation", "firmware")
+        code, _, err = cli("run", str(campaign("verify")), "--compensation", "firmware")
         assert code == 0, err
-        res = _results(tmp_path, "verify")
+        (verify,) = (p for p in runs.iterdir() if p != run)
+        res = json.loads((verify / "results.json").read_text())
         applied = res["compensation_applied"]
         assert applied["firmware"] == pytest.approx(expected, abs=1e-9)
-        assert applied["run"] == run.name
+        assert applied["run"] == run.name and applied["profile"] == doc["profile"]
         for pair in ("xy", "xz", "yz"):
             a = res["angles"][pair]
             assert abs(a["angle_deg"] - 90.0) < 2 * a["U_deg"], (pair, a)
-        report = (_run_dir(tmp_path, "verify") / "report.html").read_text()
+        report = (verify / "report.html").read_text()
         assert "through the firmware" in report and f"{expected['xy']:+.9f}" in report
+        # the firmware got the orthogonal-frame targets as G-code: the first point's
+        first = yaml.safe_load((verify / "campaign.yaml").read_text())["trajectories"][0]
+        sent = [s for s in host.scripts if s.startswith("G1 ")]
+        assert any(
+            all(f"{ax}{v:.6f}" in line for ax, v in zip("XYZ", first["start_mm"], strict=True))
+            for line in sent
+        )
     finally:
         wire.stop()
 
@@ -225,7 +259,7 @@ def test_apply_on_a_grbl_bench_points_to_compensate(tmp_path: Path, cli) -> None
     try:
         bench = tmp_path / "grbl-bench.yaml"
         bench.write_text(yaml.safe_dump(wire.bench_dict(), sort_keys=False))
-        run = _fixture_run(tmp_path)
+        run = _fixture_run(tmp_path, cli)
         code, out, err = cli("apply", str(run), str(bench))
         assert code == 2, err
         assert "cannot hold a skew correction" in err
@@ -236,10 +270,60 @@ def test_apply_on_a_grbl_bench_points_to_compensate(tmp_path: Path, cli) -> None
         wire.stop()
 
 
-def _fixture_run(tmp_path: Path) -> Path:
+def _fixture_run(tmp_path: Path, cli: Any) -> Path:
     """A run directory with a compensation: a short demo on the in-process sim."""
-    from orthod.cli.main import main
-
     campaign = demo_campaign(tmp_path, ROOT / "configs" / "bench-sim.yaml", "fixture", points=5)
-    assert main(["run", str(campaign)]) == 0
+    assert cli("run", str(campaign))[0] == 0
     return _run_dir(tmp_path, "fixture")
+
+
+def test_daemon_applies_a_runs_compensation_with_its_token(
+    tmp_path: Path, workdir: Path, cli, serve
+) -> None:
+    import shutil
+
+    import httpx
+
+    from orthod.machine.transform import load_compensation
+
+    run = _fixture_run(tmp_path, cli)
+    (workdir / "d-runs").mkdir()
+    shutil.copytree(run, workdir / "d-runs" / run.name)
+    wire, bench = _serve(workdir, _sim())
+    try:
+        d = serve(bench.name, token="t0k3n")
+        with httpx.Client(base_url=d.url, timeout=30) as c:
+            body = {"run": run.name}
+            assert c.post("/v1/stage/compensation", json=body).status_code == 401
+            auth = {"Authorization": "Bearer t0k3n"}
+            r = c.post("/v1/stage/compensation", json=body, headers=auth)
+            assert r.status_code == 200, r.text
+            doc = r.json()
+            f = load_compensation(run).factors()
+            assert doc["in_force"] == pytest.approx(f.as_dict(), abs=1e-9)
+            assert doc["before"] is None and doc["saved"] is False
+            assert wire.klipper.host_state.skew == pytest.approx(f.as_dict(), abs=1e-9)
+            # again: what was in force before is now the same correction
+            again = c.post("/v1/stage/compensation", json=body, headers=auth).json()
+            assert again["before"] == pytest.approx(f.as_dict(), abs=1e-9)
+            r = c.post("/v1/stage/compensation", json={"run": "nope"}, headers=auth)
+            assert r.status_code == 422
+    finally:
+        wire.stop()
+
+
+def test_daemon_on_a_bench_that_cannot_hold_it_answers_422(
+    tmp_path: Path, workdir: Path, cli, serve
+) -> None:
+    import shutil
+
+    import httpx
+
+    run = _fixture_run(tmp_path, cli)
+    (workdir / "d-runs").mkdir()
+    shutil.copytree(run, workdir / "d-runs" / run.name)
+    d = serve("bench-sim.yaml")
+    with httpx.Client(base_url=d.url, timeout=30) as c:
+        r = c.post("/v1/stage/compensation", json={"run": run.name})
+        assert r.status_code == 422
+        assert "orthod compensate" in r.json()["detail"]

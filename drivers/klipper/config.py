@@ -39,6 +39,10 @@ class KlipperConfig(StageSettings):
     #: Moonraker is a network service: the section names no bus
     own_transport: ClassVar[bool] = True
 
+    def endpoint(self) -> str | None:
+        """Moonraker's address (the bench lock and the run's traceability name it)."""
+        return self.url
+
     @field_validator("url")
     @classmethod
     def _http_url(cls, v: str) -> str:
@@ -49,5 +53,7 @@ class KlipperConfig(StageSettings):
 
     @field_validator("travel_mm")
     @classmethod
-    def _travel(cls, v: dict[str, Range] | None) -> dict[str, Range] | None:
+    def _travel(  # type: ignore[override]  # the one stage section whose travel is optional
+        cls, v: dict[str, Range] | None
+    ) -> dict[str, Range] | None:
         return None if v is None else check_travel(v)

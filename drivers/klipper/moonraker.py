@@ -124,8 +124,12 @@ class MoonrakerClient:
             first = message.splitlines()[0] if message else ""
             for known in (MOVE_OUT_OF_RANGE, MUST_HOME):
                 if first.startswith(known):
-                    raise CommandRejected(known, f"Klipper: {first}", device=self.name, request=request)
-            raise CommandRejected(first or "error", f"Klipper: {message.strip()}", device=self.name, request=request)
+                    raise CommandRejected(
+                        known, f"Klipper: {first}", device=self.name, request=request
+                    )
+            raise CommandRejected(
+                first or "error", f"Klipper: {message.strip()}", device=self.name, request=request
+            )
         raise MoonrakerError(reply.status_code, message, device=self.name, request=request)
 
     # -- the endpoints -------------------------------------------------------------

@@ -49,7 +49,16 @@ from typing import Any
 
 import numpy as np
 
-from drivers.base import AXES, AxisLimits, Clock, FirmwareCompensation, Stage, StageLimits, Vec3, vec3
+from drivers.base import (
+    AXES,
+    AxisLimits,
+    Clock,
+    FirmwareCompensation,
+    Stage,
+    StageLimits,
+    Vec3,
+    vec3,
+)
 from drivers.bus import Bus
 from drivers.errors import (
     CommandRejected,
@@ -156,7 +165,7 @@ class KlipperStage(Stage):
         """The registry's opener: the section names its own transport (``url``), no bus."""
         return cls(
             cfg.url,
-            travel_mm=cfg.travel_mm,
+            travel_mm=None if cfg.travel_mm is None else dict(cfg.travel_mm.items()),
             feed_mm_min=cfg.feed_mm_min,
             home_on_start=cfg.home_on_start,
             api_key=read_api_key(cfg.api_key_file),
@@ -213,7 +222,7 @@ class KlipperStage(Stage):
 
     # -- Stage: travel, limits ----------------------------------------------------------
     @property
-    def travel_mm(self) -> Mapping[str, tuple[float, float]]:  # type: ignore[override]
+    def travel_mm(self) -> Mapping[str, tuple[float, float]]:
         """The bench file's ``travel_mm``, else the printer's axis_minimum/axis_maximum."""
         if self._travel is None:
             _, toolhead = self._machine()
@@ -309,8 +318,10 @@ class KlipperStage(Stage):
         section = f"skew_correction {name}"
         full = profile_factors((cfg.get("save_config_pending_items") or {}).get(section))
         full = full or profile_factors((cfg.get("settings") or {}).get(section))
-        if name and full is not None and all(
-            abs(full[p] - printed[p]) <= PRINTED_RESOLUTION for p in PLANES
+        if (
+            name
+            and full is not None
+            and all(abs(full[p] - printed[p]) <= PRINTED_RESOLUTION for p in PLANES)
         ):
             self._skew_profile = name
             return full
@@ -516,7 +527,8 @@ class KlipperStage(Stage):
                     g = self._gcode_of(ends[sent])
                     self._in_motion = True
                     self._script(
-                        "G1 " + " ".join(f"{ax}{v_:.6f}" for ax, v_ in zip("XYZ", g, strict=True))
+                        "G1 "
+                        + " ".join(f"{ax}{v_:.6f}" for ax, v_ in zip("XYZ", g, strict=True))
                         + f" {feed}"
                     )
                     sent += 1

@@ -20,8 +20,7 @@ from typing import Annotated
 import typer
 
 from drivers.errors import DeviceError
-from orthod.cli.bench_session import err
-from orthod.cli.bench_session import open_locked
+from orthod.cli.bench_session import err, open_locked
 from orthod.errors import OrthodError
 
 PAIRS = ("xy", "xz", "yz")

@@ -52,9 +52,7 @@ class FirmwareSkew:
     #: how to take them out of force, in the controller's words
     clear_hint: str = field(default="", compare=False)
 
-    def command_for(
-        self, target_mm: np.ndarray, origin_mm: np.ndarray | None = None
-    ) -> np.ndarray:
+    def command_for(self, target_mm: np.ndarray, origin_mm: np.ndarray | None = None) -> np.ndarray:
         """Where the machine stands (machine coordinates, mm) for target(s) t in O-XGH:
         the firmware's transform of t (``origin_mm`` is the machine zero, as the firmware's)."""
         return skew_transform(self.factors, np.asarray(target_mm, dtype=float))

@@ -38,6 +38,7 @@ from drivers.registry import settings_model
 from drivers.settings import BusConfig
 from sim_backends.bench import BenchModel
 from sim_backends.config import SimConfig
+from sim_backends.wire import klipper as klipper_wire
 from sim_backends.wire.dro import DroEmulator
 from sim_backends.wire.faults import WireFaults
 from sim_backends.wire.grbl import BoardSettings, GrblEmulator
@@ -119,11 +120,14 @@ def _grbl_faults(server: StageServer, faults: WireFaults) -> None:
         server.faults = faults.grbl
 
 
-#: sim.stage.controller -> its wire emulator. The zaber and klipper rows come with
-#: their emulators (sim_backends/wire/zaber*, klipper*); sim_backends.controllers
-#: holds the matching row of what each reports.
+#: sim.stage.controller -> its wire emulator (klipper: sim_backends/wire/klipper; the
+#: zaber row comes with its emulator); sim_backends.controllers holds the matching row
+#: of what each reports.
 WIRE_CONTROLLERS: dict[str, WireController] = {
     "grbl": WireController(_grbl_build, _grbl_section, _grbl_faults),
+    "klipper": WireController(
+        klipper_wire.serve, klipper_wire.bench_section, klipper_wire.set_faults
+    ),
 }
 
 
@@ -286,6 +290,16 @@ class WireBench:
             raise AttributeError(
                 f"this simulated bench's stage controller is {self.sim.stage.controller}, "
                 "not grbl (see stage_server)"
+            )
+        return self.stage_server
+
+    @property
+    def klipper(self) -> klipper_wire.MoonrakerEmulator:
+        """The Moonraker + Klipper emulator (a bench whose ``sim.stage.controller`` is klipper)."""
+        if not isinstance(self.stage_server, klipper_wire.MoonrakerEmulator):
+            raise AttributeError(
+                f"this simulated bench's stage controller is {self.sim.stage.controller}, "
+                "not klipper (see stage_server)"
             )
         return self.stage_server
 

@@ -11,9 +11,16 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
+from drivers.base import AXES
 from sim_backends.config import SimConfig
+from sim_backends.wire.faults import WireFaults
 from sim_backends.wire.klipper.moonraker import MoonrakerEmulator
 from sim_backends.wire.klipper.printer import KlipperConfig, KlippyHost, skew_factor
+
+if TYPE_CHECKING:  # the wire bench imports this module for its row, not the reverse
+    from sim_backends.wire.bench import StageServer, WireBench
 
 #: the emulated steppers: 200 full steps per turn, 16 microsteps
 FULL_STEPS = 200
@@ -46,4 +53,49 @@ def klipper_config(sim: SimConfig) -> KlipperConfig:
     )
 
 
-__all__ = ["KlipperConfig", "KlippyHost", "MoonrakerEmulator", "klipper_config", "skew_factor"]
+def serve(wire: WireBench, port: int) -> MoonrakerEmulator:
+    """The emulator of ``wire``'s bench (its model, clock and faults) on ``port`` (0: free).
+
+    The simulated printer was homed before orthod connected, at the model's
+    position (a machine after its start G-code); a restart unhomes it."""
+    return MoonrakerEmulator(
+        wire.model,
+        klipper_config(wire.sim),
+        clock=wire.clock,
+        faults=wire.faults.klipper,
+        homed=True,
+        host=wire.host,
+        port=port,
+    )
+
+
+def bench_section(
+    wire: WireBench, server: StageServer
+) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
+    """No bus (Moonraker is its own transport) and the ``driver: klipper`` stage section."""
+    st = wire.sim.stage
+    stage = {
+        "driver": "klipper",
+        "url": server.url,
+        "feed_mm_min": st.feed_mm_min,
+        "travel_mm": {ax: list(st.travel_mm[ax]) for ax in AXES},
+        "home_on_start": True,
+    }
+    return {}, stage
+
+
+def set_faults(server: StageServer, faults: WireFaults) -> None:
+    if isinstance(server, MoonrakerEmulator):
+        server.faults = faults.klipper
+
+
+__all__ = [
+    "KlipperConfig",
+    "KlippyHost",
+    "MoonrakerEmulator",
+    "bench_section",
+    "klipper_config",
+    "serve",
+    "set_faults",
+    "skew_factor",
+]
