@@ -29,7 +29,7 @@ from pydantic_core import PydanticCustomError
 from drivers.config import KNOWN_DRIVERS as KNOWN_DRIVERS
 from drivers.config import BusConfig, EncodersConfig, SensorsConfig, StageConfig
 from drivers.settings import StageSettings
-from orthod.errors import ConfigError, UserInputError
+from orthod.errors import ConfigError
 from orthod.estimate.angles import pair_name
 
 # The analysis models live with the estimator, which imports no device code;

@@ -20,7 +20,7 @@ from urllib.parse import urlsplit
 
 from pydantic import Field, field_validator
 
-from drivers.settings import Range, StageSettings, check_travel
+from drivers.settings import StageSettings
 
 
 class KlipperConfig(StageSettings):
@@ -32,12 +32,10 @@ class KlipperConfig(StageSettings):
     timeout_s: float = Field(
         5.0, gt=0, le=60.0, description="bound on one request that is not a wait for motion, s"
     )
-    travel_mm: dict[Literal["x", "y", "z"], Range] | None = Field(  # type: ignore[assignment]
-        None, description="default: the printer's axis_minimum/axis_maximum"
-    )
-
     #: Moonraker is a network service: the section names no bus
     own_transport: ClassVar[bool] = True
+    #: Klipper states its box (axis_minimum/axis_maximum): travel_mm may be left out
+    travel_from_controller: ClassVar[bool] = True
 
     def endpoint(self) -> str | None:
         """Moonraker's address (the bench lock and the run's traceability name it)."""
@@ -50,10 +48,3 @@ class KlipperConfig(StageSettings):
         if parts.scheme not in ("http", "https") or not parts.hostname:
             raise ValueError(f"{v!r} is not an http:// or https:// address of Moonraker")
         return v.rstrip("/")
-
-    @field_validator("travel_mm")
-    @classmethod
-    def _travel(  # type: ignore[override]  # the one stage section whose travel is optional
-        cls, v: dict[str, Range] | None
-    ) -> dict[str, Range] | None:
-        return None if v is None else check_travel(v)
