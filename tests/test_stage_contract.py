@@ -232,10 +232,14 @@ def test_the_simulated_grbl_reports_its_limits_in_grbls_words() -> None:
     assert limits.source == "sim.stage.steps_per_mm 250"
 
 
-def test_a_controller_without_a_simulator_is_refused_naming_the_ones_there_are() -> None:
+def test_a_controller_without_a_simulator_is_refused_naming_the_ones_there_are(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     from sim_backends.controllers import SIM_CONTROLLERS
 
-    missing = next(c for c in ("zaber", "klipper") if c not in SIM_CONTROLLERS)
+    # every controller named has a simulator now: take one away to see the refusal
+    missing = "klipper"
+    monkeypatch.delitem(SIM_CONTROLLERS, missing)
     with pytest.raises(
         ValidationError, match=rf"{missing}' has no simulator yet \(simulated: .*grbl"
     ):
