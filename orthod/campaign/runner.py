@@ -44,6 +44,7 @@ from orthod.config import (
 )
 from orthod.errors import EstimationError, RunFailed, StorageError, UserInputError
 from orthod.estimate.analysis import analyze
+from orthod.estimate.results import CompensationApplied, Results, RunRef
 from orthod.locks import BenchLock, bench_keys, lock_bench
 from orthod.machine.firmware import FirmwareSkew, from_applied
 from orthod.machine.transform import RunCompensation
@@ -67,7 +68,7 @@ RunStatus = Literal["completed", "aborted", "interrupted", "failed"]
 class RunOutcome:
     status: RunStatus
     run_dir: Path
-    results: dict | None
+    results: Results | None
     reason: str = ""
 
 
@@ -532,11 +533,13 @@ def execute(
                 raise
             if looks is not None:
                 results = looks.final_results(results)
-            results["run"] = {"name": campaign.name, "dir": store.path.name}
+            results.run = RunRef(name=campaign.name, dir=store.path.name)
             if compensation is not None:
-                results["compensation_applied"] = compensation_applied(compensation)
-            results["meta"] = _run_meta(resolved, loaded, store)
-            store.write_results(results)
+                results.compensation_applied = CompensationApplied.model_validate(
+                    compensation_applied(compensation)
+                )
+            results.meta = _run_meta(resolved, loaded, store)
+            store.write_results(results.to_json())
         store.event("stop", status=status, reason=reason)
         return RunOutcome(status, store.path, results, reason)
     except StorageError as exc:

@@ -9,9 +9,12 @@ undecided.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+
+from orthod.estimate.results import Verdict
 
 URAD_PER_DEG = math.pi / 180 * 1e6
 ARCSEC_PER_DEG = 3600.0
@@ -47,7 +50,7 @@ def pairs(names: list[str]) -> list[tuple[int, int, str]]:
     return [(i, j, pair_name(names[i], names[j])) for i, j in pair_indices(len(names))]
 
 
-def verdict(deviation_deg: float, expanded_u_deg: float, threshold_deg: float) -> str:
+def verdict(deviation_deg: float, expanded_u_deg: float, threshold_deg: float) -> Verdict:
     dev = abs(deviation_deg)
     if dev + expanded_u_deg <= threshold_deg:
         return "orthogonal"
@@ -56,7 +59,7 @@ def verdict(deviation_deg: float, expanded_u_deg: float, threshold_deg: float) -
     return "undecided"
 
 
-def overall_verdict(verdicts: list[str]) -> str:
+def overall_verdict(verdicts: Sequence[str]) -> Verdict:
     """Orthogonal when every pair is; non-orthogonal when any pair is."""
     if any(v == "non-orthogonal" for v in verdicts):
         return "non-orthogonal"
