@@ -219,7 +219,7 @@ def test_rrf_export_says_p0(cli, run):
 
 
 def test_klipper_export_still_round_trips(cli, run):
-    from orthod.machine.transform import calc_skew_factor
+    from orthod.machine.transform import skew_factor_from_lengths
 
     code, out, _ = cli("export", str(run), "--format", "klipper")
     assert code == 0
@@ -230,4 +230,4 @@ def test_klipper_export_still_round_trips(cli, run):
     for word in set_skew.split()[1:]:
         pair, _, vals = word.partition("=")
         ac, bd, ad = (float(v) for v in vals.split(","))
-        assert calc_skew_factor(ac, bd, ad) == pytest.approx(want[pair.lower()], abs=2e-8)
+        assert skew_factor_from_lengths(ac, bd, ad) == pytest.approx(want[pair.lower()], abs=2e-8)

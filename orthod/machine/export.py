@@ -48,8 +48,8 @@ from orthod.errors import UserInputError
 from orthod.machine.transform import (
     PAIRS,
     RunCompensation,
-    calc_skew_factor,
     rrf_transform,
+    skew_factor_from_lengths,
     skew_transform,
     virtual_square,
 )
@@ -103,7 +103,7 @@ def klipper(comp: RunCompensation, square_mm: float) -> str:
     f = comp.factors()
     lengths = {p: virtual_square(getattr(f, p), square_mm) for p in PAIRS}
     printed = {p: tuple(float(f"{v:.6f}") for v in lengths[p]) for p in PAIRS}
-    back = {p: calc_skew_factor(*printed[p]) for p in PAIRS}
+    back = {p: skew_factor_from_lengths(*printed[p]) for p in PAIRS}
     residual = comp.residual_um(lambda r: skew_transform(back, r))
     name = _profile_name(comp)
     set_skew = "SET_SKEW " + " ".join(

@@ -181,11 +181,34 @@ def rrf_transform(tangents: dict[str, float], r: np.ndarray) -> np.ndarray:
     )
 
 
-def calc_skew_factor(ac: float, bd: float, ad: float) -> float:
-    """Klipper's factor from a printed parallelogram ABCD: side AB by the
-    parallelogram law, the angle at A by the law of cosines, factor cot(A)."""
-    side = math.sqrt(2 * ac * ac + 2 * bd * bd - 4 * ad * ad) / 2
-    return math.tan(math.pi / 2 - math.acos((ac * ac - side * side - ad * ad) / (2 * side * ad)))
+def skew_factor_from_lengths(ac: float, bd: float, ad: float) -> float:
+    """The skew factor cot(A) of a parallelogram ABCD from its diagonals AC, BD
+    and its side AD (mm) — what Klipper's skew_correction and Marlin's M852
+    take from a printed calibration square.
+
+    Put A at the origin and D on the first axis, D = (AD, 0), and let the
+    side AB leave A at the angle A: B = (s, h) with s = AB·cos A (how far B
+    is sheared along AD) and h = AB·sin A (the height over AD); C = B + D.
+    Then AC² = (AD + s)² + h² and BD² = (AD − s)² + h², whose difference is
+    AC² − BD² = 4·AD·s, so
+
+        s = (AC² − BD²) / (4·AD),
+
+    and whose sum is 2·(AD² + s² + h²), so
+
+        h² = (AC² + BD²)/2 − AD² − s².
+
+    The factor is the shear per unit height, cot A = s / h: 0 for a square,
+    positive when AC > BD (the angle at A acute). ValueError when the lengths
+    close no parallelogram (h² ≤ 0, or AD ≤ 0).
+    """
+    if not ad > 0:
+        raise ValueError(f"side AD = {ad} mm: no parallelogram")
+    s = (ac * ac - bd * bd) / (4.0 * ad)
+    h2 = (ac * ac + bd * bd) / 2.0 - ad * ad - s * s
+    if not h2 > 0:
+        raise ValueError(f"AC = {ac}, BD = {bd}, AD = {ad} mm close no parallelogram")
+    return s / math.sqrt(h2)
 
 
 def virtual_square(factor: float, side_mm: float) -> tuple[float, float, float]:

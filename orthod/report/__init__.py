@@ -17,6 +17,12 @@ Modules, one job each:
 Trajectory groups (the paper's Table 4: g1x, g1y, g1z, …, g6z) are found by
 a common name prefix before a final axis letter; each group's own pairs are
 tabulated against the angle between their commanded directions.
+
+It may import ``orthod.machine`` (the axes of a simulated bench's angles),
+``orthod.estimate`` (the typed results document, a partial analysis) and
+the shared ground (``config``, ``errors``, ``store``, ``traceability``);
+never ``orthod.campaign``, ``orthod.study``, ``orthod.daemon``,
+``orthod.cli`` or ``sim_backends``.
 """
 
 from __future__ import annotations

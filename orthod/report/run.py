@@ -230,12 +230,11 @@ def sim_axes(campaign: dict) -> np.ndarray | None:
     if not isinstance(sim, dict):
         return None
     try:
-        from sim_backends.bench import axes_from_angles
+        # orthod's own geometry of three axis angles, not the simulator's (a backend)
+        from orthod.machine.transform import axes_from_angles
 
         a = (sim.get("stage") or {}).get("angles_deg") or {}
-        return axes_from_angles(
-            float(a.get("xy", 90.0)), float(a.get("xz", 90.0)), float(a.get("yz", 90.0))
-        )
+        return axes_from_angles(np.radians([float(a.get(p, 90.0)) for p in ("xy", "xz", "yz")]))
     except Exception:
         return None
 

@@ -61,7 +61,7 @@ source:
   writes the pending items and restarts.
 
 The factor from three lengths is orthod's own derivation
-(:func:`orthod.machine.transform.calc_skew_factor` would be an upward
+(:func:`orthod.machine.transform.skew_factor_from_lengths` would be an upward
 import): angle A of the parallelogram ABCD from its diagonals AC, BD and
 side AD by the parallelogram law and the law of cosines, factor cot(A).
 
