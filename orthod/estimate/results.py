@@ -23,7 +23,7 @@ import json
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 __all__ = [
     "RESULTS_SCHEMA",
@@ -234,11 +234,31 @@ class Compensation(_Record):
     reason: str | None = None
 
 
-class CompensationApplied(_Record):
-    """A verification run's compensation: whose C its moves went through."""
+class FirmwareFactors(_Record):
+    """The skew factors a controller applied to every move (docs/reference.md §9, §12)."""
 
-    run: str
-    matrix: list[list[float]]
+    xy: float
+    xz: float
+    yz: float
+
+
+class CompensationApplied(_Record):
+    """A verification run's compensation: whose C its moves went through
+    (``run``, ``matrix``), or the controller's own skew correction (``firmware``,
+    its ``profile``, and ``run`` when the measured run is known)."""
+
+    run: str | None = None
+    matrix: list[list[float]] | None = None
+    firmware: FirmwareFactors | None = None
+    profile: str | None = None
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> CompensationApplied:
+        if (self.matrix is None) == (self.firmware is None):
+            raise ValueError("give either matrix (with run) or firmware")
+        if self.matrix is not None and self.run is None:
+            raise ValueError("run: required with matrix")
+        return self
 
 
 # ----------------------------------------------------------------- method
