@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
-from orthod.estimate.results import Verdict
+#: a pair's (and a stage's) verdict (ISO 14253-1, three-way)
+Verdict = Literal["orthogonal", "non-orthogonal", "undecided"]
 
 URAD_PER_DEG = math.pi / 180 * 1e6
 ARCSEC_PER_DEG = 3600.0

@@ -25,6 +25,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from orthod.estimate.angles import Verdict
+
 __all__ = [
     "RESULTS_SCHEMA",
     "AngleDecision",
@@ -43,7 +45,6 @@ __all__ = [
 
 RESULTS_SCHEMA = "orthod.results/1"
 
-Verdict = Literal["orthogonal", "non-orthogonal", "undecided"]
 #: a number written as the estimator computed it: a float, or an int where an
 #: integral setting (``k: 2``) is echoed as one, so a round trip keeps its form
 Number = int | float
