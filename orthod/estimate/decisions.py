@@ -44,7 +44,9 @@ from typing import Any, Literal
 import numpy as np
 from scipy.special import ndtr
 
+from orthod.errors import EstimationError
 from orthod.estimate.angles import overall_verdict, verdict
+from orthod.estimate.results import AngleDecision, AngleRecord, Results, RunDecision
 
 #: Wang–Tsiatis shape: between O'Brien–Fleming (0, late stops, final k ≈ 2.06)
 #: and Pocock (1/2, early stops, final k ≈ 2.65 for K = 4)
@@ -184,7 +186,7 @@ class PairLook:
 
 
 def look_verdicts(
-    angles: dict[str, dict[str, Any]],
+    angles: dict[str, AngleRecord],
     look: int,
     k_look: float,
     threshold_deg: float,
@@ -198,11 +200,12 @@ def look_verdicts(
     """
     out: dict[str, PairLook] = {}
     for pair, a in angles.items():
-        dev, u = float(a["deviation_deg"]), float(a["u_deg"])
+        if a.deviation_deg is None or a.u_deg is None or a.U_deg is None:
+            raise EstimationError(f"pair {pair!r} has no uncertainty: no sequential verdict")
+        dev, u = float(a.deviation_deg), float(a.u_deg)
         before = earlier.get(pair)
         trusted = not (
-            a["verdict"] == "undecided"
-            and verdict(dev, float(a["U_deg"]), threshold_deg) != "undecided"
+            a.verdict == "undecided" and verdict(dev, float(a.U_deg), threshold_deg) != "undecided"
         )
         if before is not None and before.final:
             v: str = before.verdict
@@ -212,10 +215,10 @@ def look_verdicts(
             decided_at = look if v != "undecided" else None
             k_decided = k_look if v != "undecided" else None
         out[pair] = PairLook(
-            angle_deg=float(a["angle_deg"]),
+            angle_deg=float(a.angle_deg),
             deviation_deg=dev,
             u_deg=u,
-            U_deg=float(a["U_deg"]),
+            U_deg=float(a.U_deg),
             k_look=k_look,
             U_look_deg=k_look * u,
             verdict=v,  # type: ignore[arg-type]
@@ -231,14 +234,14 @@ def all_final(looks: dict[str, PairLook]) -> bool:
 
 
 def apply_decisions(
-    results: dict[str, Any],
+    results: Results,
     last: dict[str, PairLook],
     *,
     looks_planned: int,
     looks_used: int,
     rule: str,
-) -> dict[str, Any]:
-    """The final results document of a sequential run (a new dict).
+) -> Results:
+    """The final results document of a sequential run (a new document).
 
     Each pair's ``verdict`` becomes its sequential one (final at the look it
     was decided; the last look's boundary for pairs still open at the end of
@@ -246,25 +249,23 @@ def apply_decisions(
     which k; ``decision`` says how the run stopped; ``verdict`` and
     ``orthogonal`` follow the pairs'.
     """
-    doc = dict(results)
-    angles = {name: dict(rec) for name, rec in results["angles"].items()}
-    for name, rec in angles.items():
+    doc = results.model_copy(deep=True)
+    for name, rec in doc.angles.items():
         p = last[name]
-        rec["verdict"] = p.verdict
-        rec["decision"] = {
-            "look": p.decided_at if p.decided_at is not None else looks_used,
-            "final": p.final,
-            "k_look": p.k_decided if p.k_decided is not None else p.k_look,
-        }
-    doc["angles"] = angles
-    overall = overall_verdict([a["verdict"] for a in angles.values()])
-    doc["verdict"] = overall
-    doc["orthogonal"] = overall == "orthogonal"
-    doc["decision"] = {
-        "until": "decided",
-        "looks_planned": looks_planned,
-        "looks_used": looks_used,
-        "stopped": "decided" if all_final(last) and looks_used < looks_planned else "complete",
-        "rule": rule,
-    }
+        rec.verdict = p.verdict
+        rec.decision = AngleDecision(
+            look=p.decided_at if p.decided_at is not None else looks_used,
+            final=p.final,
+            k_look=p.k_decided if p.k_decided is not None else p.k_look,
+        )
+    overall = overall_verdict([a.verdict or "undecided" for a in doc.angles.values()])
+    doc.verdict = overall
+    doc.orthogonal = overall == "orthogonal"
+    doc.decision = RunDecision(
+        until="decided",
+        looks_planned=looks_planned,
+        looks_used=looks_used,
+        stopped="decided" if all_final(last) and looks_used < looks_planned else "complete",
+        rule=rule,
+    )
     return doc
