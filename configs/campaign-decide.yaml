@@ -1,5 +1,5 @@
 # Made by `orthod plan configs/bench-sim.yaml -o configs/campaign-decide.yaml`.
-# Predicted: U xy 0.0105°, xz 0.0105°, yz 0.0105° (target 0.0125°), about 0.8 min.
+# Predicted: U xy 0.0106°, xz 0.0106°, yz 0.0106° (target 0.0125°), about 0.9 min.
 name: decide
 bench: bench-sim.yaml
 trajectories:
@@ -29,7 +29,7 @@ trajectories:
   points: 32
 acquisition:
   settle_s: 0.1
-  samples_per_point: 95
+  samples_per_point: 121
   approach_mm: 0.05
   position_tolerance_mm: 0.001
   passes: 1

@@ -559,7 +559,12 @@ def point_var(inputs: PlanInputs, reads: int, move_mm: float = 0.0) -> float:
     conv = inputs.timing.distinct_conversions(reads)
     sd = inputs.noise_sd_mm / math.sqrt(max(conv, 1))
     landing = min(inputs.positioning_sd_mm * min(1.0, move_mm), inputs.tolerance_mm / math.sqrt(3))
-    return max(sd * sd + landing * landing, inputs.resolution_mm**2 / 12.0, 1e-30)
+    # a lateral axis the closed loop corrects (probability p) stands one step from where
+    # it stands uncorrected: a two-state scatter of variance p(1 − p)·step²
+    corr = inputs.timing.corrections
+    p = corr.p_axis(move_mm, True) if corr is not None else 0.0
+    steps = p * (1.0 - p) * inputs.tolerance_mm**2
+    return max(sd * sd + landing * landing + steps, inputs.resolution_mm**2 / 12.0, 1e-30)
 
 
 def typical_move_mm(design: Design) -> float:
