@@ -21,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
-from drivers.base import StageLimits
+from drivers.base import AxisLimits, StageLimits
 from drivers.grbl.settings import GrblSettings
 from drivers.zaber.settings import ZaberAxisSettings, accel_data, speed_data, zaber_limits
 
@@ -61,6 +61,33 @@ def _grbl_limits(stage: SimStageConfig) -> StageLimits:
     return grbl_settings(stage).limits(f"sim.stage.steps_per_mm {stage.steps_per_mm:g}")
 
 
+def _klipper_limits(stage: SimStageConfig) -> StageLimits:
+    """What the emulated Klipper (:func:`sim_backends.wire.klipper.klipper_config`) reports:
+    one microstep = 1/steps_per_mm (configfile.settings), max_velocity and max_accel the
+    stage's (Z the same), the box its travel (position_min/position_max, always enforced)."""
+    axes = [
+        AxisLimits(
+            step_mm=1.0 / stage.steps_per_mm,
+            max_rate_mm_min=stage.max_rate_mm_min,
+            accel_mm_s2=stage.accel_mm_s2,
+            box_mm=(float(lo), float(hi)),
+        )
+        for lo, hi in (stage.travel_mm[a] for a in ("x", "y", "z"))
+    ]
+    return StageLimits(
+        x=axes[0],
+        y=axes[1],
+        z=axes[2],
+        controller="Klipper",
+        source=f"sim.stage.steps_per_mm {stage.steps_per_mm:g} (Klipper's rotation_distance / "
+        "(full_steps_per_rotation × microsteps))",
+        rate_settings=("max_velocity", "max_velocity", "max_z_velocity"),
+        box_name="Klipper's axis_minimum/axis_maximum box",
+        box_note="(position_min/position_max of its steppers); Klipper refuses a move "
+        "outside it with 'Move out of range'",
+    )
+
+
 def zaber_axis_settings(stage: SimStageConfig) -> dict[str, ZaberAxisSettings]:
     """What each Zaber axis driving this physical stage reports: its microstep = the
     motor step, limit.min/max = the travel, maxspeed and accel = the top speed and
@@ -84,11 +111,11 @@ def _zaber_limits(stage: SimStageConfig) -> StageLimits:
     )
 
 
-#: controller name -> what it reports for a physical stage. The zaber and
-#: klipper rows come with their wire emulators.
+#: controller name -> what it reports for a physical stage
 SIM_CONTROLLERS: dict[str, SimController] = {
     "grbl": SimController(limits=_grbl_limits),
     "zaber": SimController(limits=_zaber_limits),
+    "klipper": SimController(limits=_klipper_limits),
 }
 
 

@@ -204,8 +204,10 @@ def test_marlin_export_counts_and_says_the_min_pos_band(cli, run):
     assert printed >= off
     assert printed == pytest.approx(worst * 1000, abs=0.01)
     # without SKEW_CORRECTION_FOR_Z, J and K are 0: what that costs is said
-    m = re.search(r"then the residual is ([0-9.]+) µm", out)
+    m = re.search(r"then the residual is ([0-9.]+) µm \(([0-9.]+) µm outside the band\)", out)
     assert m and float(m.group(1)) > 100
+    # outside the band, what J and K alone correct: |xz|·100 mm at the top of the travel
+    assert float(m.group(2)) > 100 * abs(f["xz"]) * 1000 * 0.9
 
 
 def test_rrf_export_says_p0(cli, run):
@@ -217,7 +219,7 @@ def test_rrf_export_says_p0(cli, run):
 
 
 def test_klipper_export_still_round_trips(cli, run):
-    from orthod.machine.transform import calc_skew_factor
+    from orthod.machine.transform import skew_factor_from_lengths
 
     code, out, _ = cli("export", str(run), "--format", "klipper")
     assert code == 0
@@ -228,4 +230,4 @@ def test_klipper_export_still_round_trips(cli, run):
     for word in set_skew.split()[1:]:
         pair, _, vals = word.partition("=")
         ac, bd, ad = (float(v) for v in vals.split(","))
-        assert calc_skew_factor(ac, bd, ad) == pytest.approx(want[pair.lower()], abs=2e-8)
+        assert skew_factor_from_lengths(ac, bd, ad) == pytest.approx(want[pair.lower()], abs=2e-8)

@@ -12,26 +12,26 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from orthod.estimate.results import AngleRecord, Results
 from orthod.report.markup import e, fmt, table, verdict_cell
 
 #: the TUR decision-rule practice asks for, and the planner's default
 TUR_GOAL = 4.0
 
 
-def tur(a: dict[str, Any], threshold_deg: float) -> float | None:
+def tur(a: AngleRecord, threshold_deg: float) -> float | None:
     """T/U of one pair (U at the analysis' k); None without a finite, positive U."""
-    big_u = a.get("U_deg")
-    if not isinstance(big_u, int | float) or not math.isfinite(big_u) or big_u <= 0:
+    big_u = a.U_deg
+    if big_u is None or not math.isfinite(big_u) or big_u <= 0:
         return None
     return threshold_deg / float(big_u)
 
 
-def _verdict_u(a: dict[str, Any]) -> float:
+def _verdict_u(a: AngleRecord) -> float | None:
     """The U the pair's verdict used: the look's k·u in a sequential run, else U."""
-    dec = a.get("decision")
-    if isinstance(dec, dict) and isinstance(dec.get("k_look"), int | float):
-        return float(dec["k_look"]) * float(a["u_deg"])
-    return float(a["U_deg"])
+    if a.decision is not None and a.u_deg is not None:
+        return a.decision.k_look * a.u_deg
+    return a.U_deg
 
 
 def plan_command(bench_file: str | None, run_dir: str, tur_needed: float) -> str:
@@ -41,7 +41,7 @@ def plan_command(bench_file: str | None, run_dir: str, tur_needed: float) -> str
     return f"orthod plan {bench} --from {run_dir}{extra}"
 
 
-def undecided_advice(results: dict[str, Any], *, run_dir: str, bench_file: str | None) -> list[str]:
+def undecided_advice(results: Results, *, run_dir: str, bench_file: str | None) -> list[str]:
     """One sentence per pair undecided because its U is too large (none else).
 
     A pair is undecided when |dev| − U ≤ T < |dev| + U: its U would have to
@@ -49,13 +49,15 @@ def undecided_advice(results: dict[str, Any], *, run_dir: str, bench_file: str |
     decide it (if the deviation stays where it is); that U is T/R with
     R = T/|T − |dev||, the TUR to ask the planner for (at least 4).
     """
-    thr = float(results["threshold_deg"])
+    if results.threshold_deg is None:
+        return []
+    thr = float(results.threshold_deg)
     out = []
-    for pair, a in (results.get("angles") or {}).items():
-        if a.get("verdict") != "undecided":
-            continue
-        dev = abs(float(a["deviation_deg"]))
+    for pair, a in results.angles.items():
         big_u = _verdict_u(a)
+        if a.verdict != "undecided" or a.deviation_deg is None or big_u is None:
+            continue
+        dev = abs(float(a.deviation_deg))
         if dev + big_u <= thr or dev - big_u > thr:
             continue  # undecided for another reason (a line too short to trust)
         gap = abs(thr - dev)
@@ -77,41 +79,41 @@ def undecided_advice(results: dict[str, Any], *, run_dir: str, bench_file: str |
     return out
 
 
-def tur_line(results: dict[str, Any]) -> str:
+def tur_line(results: Results) -> str:
     """ "TUR (T/U): xy 4.3, xz 3.9, yz 4.1 (≥ 4 asked)"."""
-    thr = float(results["threshold_deg"])
+    thr = float(results.threshold_deg or 0.0)
     parts = []
-    for pair, a in (results.get("angles") or {}).items():
+    for pair, a in results.angles.items():
         r = tur(a, thr)
         parts.append(f"{pair} {r:.1f}" if r is not None else f"{pair} —")
     return f"TUR = T/U: {', '.join(parts)} (decision rules ask for ≥ {TUR_GOAL:g})"
 
 
-def decision_line(results: dict[str, Any]) -> str | None:
+def decision_line(results: Results) -> str | None:
     """How a run with until: decided stopped, in one sentence; None for other runs."""
-    dec = results.get("decision")
-    if not isinstance(dec, dict):
+    dec = results.decision
+    if dec is None:
         return None
-    used, planned = dec.get("looks_used"), dec.get("looks_planned")
-    if dec.get("stopped") == "decided":
+    used, planned = dec.looks_used, dec.looks_planned
+    if dec.stopped == "decided":
         how = f"stopped after look {used} of {planned}: every pair decided"
     else:
         how = f"all {planned} looks taken (the whole plan)"
     at = ", ".join(
-        f"{pair} at look {a['decision']['look']}"
-        for pair, a in results["angles"].items()
-        if isinstance(a.get("decision"), dict) and a["decision"].get("final")
+        f"{pair} at look {a.decision.look}"
+        for pair, a in results.angles.items()
+        if a.decision is not None and a.decision.final
     )
     return f"until decided: {how}" + (f"; decided: {at}" if at else "")
 
 
-def looks_html(results: dict[str, Any], events: list[dict[str, Any]]) -> str:
+def looks_html(results: Results, events: list[dict[str, Any]]) -> str:
     """The looks of a sequential run: each look's points, boundary and pair verdicts."""
-    dec = results.get("decision")
+    dec = results.decision
     looks = [ev for ev in events if ev.get("event") == "look"]
-    if not isinstance(dec, dict) and not looks:
+    if dec is None and not looks:
         return ""
-    pairs = list(results.get("angles") or {})
+    pairs = list(results.angles)
     head = ["look", "points", "k", *[f"{e(p)}: dev ± k·u / °, verdict" for p in pairs]]
     rows = []
     for ev in looks:
@@ -128,7 +130,7 @@ def looks_html(results: dict[str, Any], events: list[dict[str, Any]]) -> str:
             )
         rows.append(cells)
     line = decision_line(results) or "the run did not end: the looks taken so far"
-    rule = dec.get("rule", "") if isinstance(dec, dict) else "see docs/estimator.md"
+    rule = dec.rule if dec is not None else "see docs/estimator.md"
     return (
         table(head, rows, "looks")
         + f'<p class="small">{e(line)}. Each look analyses every point acquired so far; '
@@ -139,7 +141,7 @@ def looks_html(results: dict[str, Any], events: list[dict[str, Any]]) -> str:
     )
 
 
-def decision_html(results: dict[str, Any], *, run_dir: str, bench_file: str | None) -> str:
+def decision_html(results: Results, *, run_dir: str, bench_file: str | None) -> str:
     """The TUR line and the advice for pairs U leaves undecided."""
     advice = undecided_advice(results, run_dir=run_dir, bench_file=bench_file)
     items = "".join(f"<li>{e(a)}</li>" for a in advice)
