@@ -170,7 +170,7 @@ class GrblEmulator(GrblMachine, SocketLine):
             # DTR pulses reset: the board reboots (its step counters kept, so its
             # machine coordinates stay the model's) and speaks once booted.
             time.sleep(BOOT_S)
-            self.soft_reset()
+            self.soft_reset(reboot=True)
         lines: queue.Queue[tuple[int, str] | None] = queue.Queue()
         worker = threading.Thread(
             target=self._line_loop, args=(lines,), name="wire-grbl-lines", daemon=True

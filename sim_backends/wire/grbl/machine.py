@@ -396,12 +396,15 @@ class GrblMachine:
         return "<" + "|".join(parts) + ">"
 
     # -- real-time commands --------------------------------------------------------
-    def soft_reset(self) -> bool:
+    def soft_reset(self, *, reboot: bool = False) -> bool:
         """0x18 (mc_reset, then the main loop's re-initialisation); False when discarded
-        (within a critical alarm's 500 ms, before [MSG:Reset to continue])."""
+        (within a critical alarm's 500 ms, before [MSG:Reset to continue]).
+
+        ``reboot``: the board restarts (a DTR pulse on opening the port), which
+        nothing discards."""
         with self._lock:
             self.advance()
-            if self._critical and not self._reset_listening:
+            if self._critical and not self._reset_listening and not reboot:
                 self.discarded_resets += 1
                 return False
             self.resets += 1
