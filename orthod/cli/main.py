@@ -11,12 +11,15 @@ import json
 import signal
 import sys
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from typer.core import TyperGroup
 
 from orthod.errors import OrthodError, UserInputError
+
+if TYPE_CHECKING:
+    from orthod.estimate.results import Results
 
 # Sub-commands that live in their own modules, imported only when one is run
 # (or listed by --help): `orthod --version` or `check` loads no daemon, no
@@ -26,12 +29,13 @@ LAZY_COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("orthod.cli.simulate", "simulate"),
     "simbench": ("orthod.cli.simbench", "simbench"),
     "plan": ("orthod.cli.plan", "plan"),
-    "serve": ("orthod.daemon.cli", "serve"),
-    "submit": ("orthod.daemon.cli", "submit"),
-    "status": ("orthod.daemon.cli", "status"),
-    "abort": ("orthod.daemon.cli", "abort"),
+    "serve": ("orthod.cli.daemon_client", "serve"),
+    "submit": ("orthod.cli.daemon_client", "submit"),
+    "status": ("orthod.cli.daemon_client", "status"),
+    "abort": ("orthod.cli.daemon_client", "abort"),
     "export": ("orthod.cli.compensation", "export"),
     "compensate": ("orthod.cli.compensation", "compensate"),
+    "apply": ("orthod.cli.apply", "apply"),
 }
 
 
@@ -101,52 +105,50 @@ def _root(
 
 # -- output helpers ------------------------------------------------------------
 def format_summary(
-    results: dict, *, run_dir: Path | None = None, bench_file: Path | None = None
+    results: Results, *, run_dir: Path | None = None, bench_file: Path | None = None
 ) -> str:
     """The table `orthod run` prints: angles, deviations, U, verdicts, the TUR reached,
     how a run with until: decided stopped, and for each pair U leaves undecided the
     campaign that would decide it (``run_dir``/``bench_file`` name it; placeholders else)."""
     from orthod.report.decision import decision_line, tur_line, undecided_advice
 
-    if not results["angles"]:  # a partial run with fewer than two usable lines
-        rows = [f"no angles: {results.get('reason', 'fewer than two lines')}"]
-        rows += [f"  {name}: {n} point(s)" for name, n in results.get("incomplete", {}).items()]
-        rows.append(f"stage: {results.get('verdict', 'undecided')}")
+    if not results.angles:  # a partial run with fewer than two usable lines
+        rows = [f"no angles: {results.reason or 'fewer than two lines'}"]
+        rows += [f"  {name}: {n} point(s)" for name, n in (results.incomplete or {}).items()]
+        rows.append(f"stage: {results.verdict or 'undecided'}")
         return "\n".join(rows)
     rows = [
         f"{'pair':<6}{'angle / deg':>14}{'dev / deg':>12}{'dev / µrad':>12}"
         f"{'dev / arcsec':>14}{'U / deg':>10}  verdict"
     ]
-    for pair, a in results["angles"].items():
+    for pair, a in results.angles.items():
         rows.append(
-            f"{pair:<6}{a['angle_deg']:>14.5f}{a['deviation_deg']:>+12.5f}"
-            f"{a['deviation_urad']:>+12.1f}{a['deviation_arcsec']:>+14.2f}"
-            f"{a['U_deg']:>10.5f}  {a['verdict']}"
+            f"{pair:<6}{a.angle_deg:>14.5f}{a.deviation_deg:>+12.5f}"
+            f"{a.deviation_urad:>+12.1f}{a.deviation_arcsec:>+14.2f}"
+            f"{a.U_deg:>10.5f}  {a.verdict}"
         )
     rows.append(
-        f"threshold T = {results['threshold_deg']:g}°; deviation = angle − 90° "
+        f"threshold T = {results.threshold_deg:g}°; deviation = angle − 90° "
         f"(positive: obtuse); U = expanded uncertainty (k = "
-        f"{next(iter(results['angles'].values()))['k']})"
+        f"{next(iter(results.angles.values())).k})"
     )
     rows.append(tur_line(results))
     decided = decision_line(results)
     if decided is not None:
         rows.append(decided)
-    rows.append(
-        f"stage: {results.get('verdict', 'orthogonal' if results['orthogonal'] else 'non-orthogonal')}"
-    )
+    overall = results.verdict or ("orthogonal" if results.orthogonal else "non-orthogonal")
+    rows.append(f"stage: {overall}")
     rows += undecided_advice(
         results,
         run_dir=str(run_dir) if run_dir is not None else "RUN_DIR",
         bench_file=str(bench_file) if bench_file is not None else None,
     )
-    lines = results["lines"]
     rows.append("")
     rows.append(f"{'line':<6}{'used/points':>12}{'rms / µm':>10}{'rejected':>10}")
-    for name, ln in lines.items():
+    for name, ln in results.lines.items():
+        rms = (ln.rms_residual_mm or 0.0) * 1000
         rows.append(
-            f"{name:<6}{str(ln['used']) + '/' + str(ln['points']):>12}"
-            f"{ln['rms_residual_mm'] * 1000:>10.2f}{len(ln['rejected']):>10}"
+            f"{name:<6}{str(ln.used) + '/' + str(ln.points):>12}{rms:>10.2f}{len(ln.rejected):>10}"
         )
     return "\n".join(rows)
 
@@ -191,7 +193,8 @@ def run(
         Path | None,
         typer.Option(
             "--compensation",
-            help="verification run: command every target t (O-XGH) as C·t of this run",
+            help="verification run: command every target t (O-XGH) as C·t of this run; "
+            "'firmware': through the skew correction the controller has in force",
         ),
     ] = None,
 ) -> None:
@@ -201,8 +204,14 @@ def run(
     from orthod.config import load_campaign
 
     loaded = load_campaign(campaign)
-    comp = None
-    if compensation is not None:
+    comp: Any = None
+    if compensation is not None and str(compensation) == "firmware":
+        # the verification run through the controller's own skew correction (§12)
+        from orthod.campaign.runner import firmware_in_force
+
+        comp = firmware_in_force(loaded)
+        err(f"verification run through the firmware's skew correction: {comp.describe()}")
+    elif compensation is not None:
         from orthod.machine.transform import load_compensation
 
         comp = load_compensation(compensation)
@@ -253,7 +262,7 @@ def run(
         if json_out:
             from orthod.store import dumps_json
 
-            typer.echo(dumps_json(outcome.results))
+            typer.echo(dumps_json(outcome.results.to_json()))
         else:
             typer.echo(
                 format_summary(
@@ -315,7 +324,7 @@ def analyze(
         else:
             raise UserInputError(f"{path}: no such run directory or samples.csv")
         if json_out:
-            typer.echo(dumps_json(results))
+            typer.echo(dumps_json(results.to_json()))
         else:
             typer.echo(f"== {path}")
             typer.echo(format_summary(results, run_dir=path if path.is_dir() else None))
@@ -372,10 +381,16 @@ def _fmt(v) -> str:
 
 @app.command()
 def schema(
-    kind: Annotated[str, typer.Argument(help="campaign | bench | study | analysis")],
+    kind: Annotated[str, typer.Argument(help="campaign | bench | study | analysis | results")],
 ) -> None:
-    """Print the JSON Schema of a file type."""
+    """Print the JSON Schema of a file type (results: the results.json a run writes)."""
     from orthod import config
+
+    if kind == "results":
+        from orthod.estimate.results import results_schema
+
+        typer.echo(json.dumps(results_schema(), indent=2))
+        return
 
     models = {
         "campaign": lambda: config.CampaignConfig,
@@ -384,7 +399,8 @@ def schema(
         "study": _study_model,
     }
     if kind not in models:
-        raise UserInputError(f"schema: unknown kind {kind!r} (one of {', '.join(models)})")
+        known = ", ".join([*models, "results"])
+        raise UserInputError(f"schema: unknown kind {kind!r} (one of {known})")
     typer.echo(json.dumps(models[kind]().model_json_schema(by_alias=True), indent=2))
 
 

@@ -32,6 +32,7 @@ unless a caller asks.
 from __future__ import annotations
 
 import json
+import socket
 import threading
 import time
 from collections import deque
@@ -211,6 +212,12 @@ def _objects_from_query(query: str) -> dict[str, list[str] | None]:
 class _Handler(BaseHTTPRequestHandler):
     owner: MoonrakerEmulator
     protocol_version = "HTTP/1.1"
+
+    def setup(self) -> None:
+        super().setup()
+        # headers and body leave as two writes: without this, Nagle's algorithm and the
+        # client's delayed ACK hold every answer back ~40 ms (Moonraker's tornado sets it too)
+        self.connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
     def log_message(self, format: str, *args: Any) -> None:
         """Quiet: the emulator's requests are recorded in ``owner.requests``."""
