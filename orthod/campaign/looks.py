@@ -26,6 +26,7 @@ from orthod.estimate.decisions import (
     rule_text,
     sequential_boundaries,
 )
+from orthod.estimate.results import Results
 from orthod.store import RunStore, read_events, read_samples, to_trajectories
 
 
@@ -85,7 +86,7 @@ class SequentialLooks:
             self.looks_used = look
             return False
         self.last = look_verdicts(
-            results["angles"], look, self.ks[j], float(results["threshold_deg"]), self.last
+            results.angles, look, self.ks[j], float(results.threshold_deg or 0.0), self.last
         )
         self.looks_used = look
         done = all_final(self.last)
@@ -98,15 +99,15 @@ class SequentialLooks:
             )
         return done
 
-    def final_results(self, results: dict[str, Any]) -> dict[str, Any]:
+    def final_results(self, results: Results) -> Results:
         """The run's results.json with the sequential verdicts and the decision block."""
-        if set(self.last) != set(results["angles"]):
+        if set(self.last) != set(results.angles):
             # the last look could not be analysed but the whole run can: decide it now
             self.last = look_verdicts(
-                results["angles"],
+                results.angles,
                 self.looks_used,
                 self.ks[self.looks_used - 1],
-                float(results["threshold_deg"]),
+                float(results.threshold_deg or 0.0),
                 self.last,
             )
         return apply_decisions(

@@ -37,7 +37,8 @@ from orthod.daemon.guard import BODY_TIMEOUT_S, RequestGuard
 from orthod.daemon.intake import parse_campaign_body
 from orthod.daemon.page import NoStore, add_page
 from orthod.daemon.runs import RunState
-from orthod.store import read_events
+from orthod.errors import OrthodError
+from orthod.store import Sample, read_events, read_samples
 
 #: a campaign is a few kB; anything near this is not one
 MAX_BODY_BYTES = 1024 * 1024
@@ -114,6 +115,25 @@ class MoveOut(BaseModel):
     stage: dict[str, float]
 
 
+class CompensationIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    run: str = Field(description="id of a completed run whose results.json holds a compensation")
+    profile: str | None = Field(None, description="profile name (default orthod_<run id>)")
+    save: bool = Field(
+        False, description="SAVE_CONFIG: keep it in printer.cfg (Klipper restarts, homing lost)"
+    )
+
+
+class CompensationOut(BaseModel):
+    controller: str = Field(description="the bench's stage driver (klipper)")
+    profile: str
+    in_force: dict[str, float] = Field(description="xy, xz, yz read back from the controller")
+    saved: bool
+    before: dict[str, float] | None = Field(description="in force before; null: none")
+    run: str
+
+
 class ReadingsOut(BaseModel):
     sensors: dict[str, float | None] | None = Field(
         None, description="mm per sensor; null when out of range"
@@ -161,6 +181,17 @@ async def _await(fut: Any, what: str) -> Any:
         raise
     except Exception as exc:
         raise HardwareFailed(f"{what} failed: {exc}") from None
+
+
+def _stored_samples(path: Path) -> list[Sample]:
+    """A finished run's samples for its event stream ([] when they cannot be read:
+    the stream still gives the events and the final state)."""
+    if not path.is_file():
+        return []
+    try:
+        return read_samples(path)
+    except OrthodError:
+        return []
 
 
 def create_app(
@@ -250,9 +281,16 @@ def create_app(
 
         async def stream() -> AsyncIterator[str]:
             if feed is None:
-                path = daemon.run_dir(run_id) / "events.jsonl"
-                for i, ev in enumerate(await asyncio.to_thread(read_events, path), start=1):
+                run_dir = daemon.run_dir(run_id)
+                events = await asyncio.to_thread(read_events, run_dir / "events.jsonl")
+                for i, ev in enumerate(events, start=1):
                     yield FeedItem(i, str(ev.get("event", "event")), ev).encode()
+                # then every sample, as the live stream gave them (samples.csv keeps
+                # them; events.jsonl does not)
+                samples = await asyncio.to_thread(_stored_samples, run_dir / "samples.csv")
+                for j, sample in enumerate(samples, start=1):
+                    data = {"sample": sample.as_dict(), "done": j, "total": len(samples)}
+                    yield FeedItem(len(events) + j, "sample", data).encode()
                 yield FeedItem(0, "state", record).encode()
                 yield END.encode()
                 return
@@ -332,6 +370,25 @@ def create_app(
         """
         plan = await asyncio.to_thread(daemon.plan_move, req.to_mm, req.frame, req.compensation)
         return await _await(daemon.move(plan), "move")
+
+    @app.post(
+        "/v1/stage/compensation",
+        response_model=CompensationOut,
+        dependencies=write_auth,
+        responses={
+            409: {"description": "a run is active"},
+            422: {"description": "no such run, or a controller that cannot hold a compensation"},
+        },
+    )
+    async def apply_compensation(req: CompensationIn) -> dict[str, Any]:
+        """Write run ``run``'s skew correction into the controller and read it back
+        (``orthod apply``, docs/reference.md §12); 200 with what is in force before and after.
+
+        A controller that cannot hold one (GRBL, Zaber) is 422 pointing to ``orthod
+        compensate``. ``save`` makes Klipper write printer.cfg and restart.
+        """
+        fut = await asyncio.to_thread(daemon.apply_compensation, req.run, req.profile, req.save)
+        return await _await(fut, "applying the compensation")
 
     add_page(app, daemon, read_auth=read_auth, write_auth=write_auth, campaigns_dir=campaigns_dir)
     app.add_middleware(NoStore)

@@ -48,8 +48,8 @@ from orthod.errors import UserInputError
 from orthod.machine.transform import (
     PAIRS,
     RunCompensation,
-    calc_skew_factor,
     rrf_transform,
+    skew_factor_from_lengths,
     skew_transform,
     virtual_square,
 )
@@ -103,7 +103,7 @@ def klipper(comp: RunCompensation, square_mm: float) -> str:
     f = comp.factors()
     lengths = {p: virtual_square(getattr(f, p), square_mm) for p in PAIRS}
     printed = {p: tuple(float(f"{v:.6f}") for v in lengths[p]) for p in PAIRS}
-    back = {p: calc_skew_factor(*printed[p]) for p in PAIRS}
+    back = {p: skew_factor_from_lengths(*printed[p]) for p in PAIRS}
     residual = comp.residual_um(lambda r: skew_transform(back, r))
     name = _profile_name(comp)
     set_skew = "SET_SKEW " + " ".join(
@@ -274,10 +274,19 @@ def matrix(comp: RunCompensation) -> str:
     return json.dumps(doc, indent=2, ensure_ascii=False) + "\n"
 
 
+#: the side of the virtual square an export may use, mm
+SQUARE_MM_RANGE = (1.0, 10_000.0)
+
+
 def export_text(comp: RunCompensation, fmt: str, square_mm: float = 100.0) -> str:
     """The text ``orthod export`` prints for one format."""
-    if not (np.isfinite(square_mm) and square_mm > 0):
-        raise UserInputError(f"--square-mm: {square_mm:g} is not a positive length (mm)")
+    # the lengths are printed to a fixed number of decimals: a square of 1e-320 mm
+    # (or 1e300) leaves no digits of the skew in them, or overflows the arithmetic
+    if not (np.isfinite(square_mm) and SQUARE_MM_RANGE[0] <= square_mm <= SQUARE_MM_RANGE[1]):
+        raise UserInputError(
+            f"--square-mm: {square_mm:g} is not a side of {SQUARE_MM_RANGE[0]:g} to "
+            f"{SQUARE_MM_RANGE[1]:g} mm"
+        )
     if fmt == "klipper":
         return klipper(comp, square_mm)
     if fmt == "marlin":

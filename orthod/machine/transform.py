@@ -18,7 +18,6 @@ angles: second order, reported by ``export`` as the residual).
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,8 +29,11 @@ import numpy as np
 import yaml
 
 from drivers.base import AXES
+from orthod import safe_read
 from orthod.errors import UserInputError
 from orthod.estimate.angles import pair_name
+from orthod.estimate.correction_matrix import MAX_CONDITION
+from orthod.store import read_results
 
 PAIRS = ("xy", "xz", "yz")
 
@@ -181,11 +183,34 @@ def rrf_transform(tangents: dict[str, float], r: np.ndarray) -> np.ndarray:
     )
 
 
-def calc_skew_factor(ac: float, bd: float, ad: float) -> float:
-    """Klipper's factor from a printed parallelogram ABCD: side AB by the
-    parallelogram law, the angle at A by the law of cosines, factor cot(A)."""
-    side = math.sqrt(2 * ac * ac + 2 * bd * bd - 4 * ad * ad) / 2
-    return math.tan(math.pi / 2 - math.acos((ac * ac - side * side - ad * ad) / (2 * side * ad)))
+def skew_factor_from_lengths(ac: float, bd: float, ad: float) -> float:
+    """The skew factor cot(A) of a parallelogram ABCD from its diagonals AC, BD
+    and its side AD (mm) — what Klipper's skew_correction and Marlin's M852
+    take from a printed calibration square.
+
+    Put A at the origin and D on the first axis, D = (AD, 0), and let the
+    side AB leave A at the angle A: B = (s, h) with s = AB·cos A (how far B
+    is sheared along AD) and h = AB·sin A (the height over AD); C = B + D.
+    Then AC² = (AD + s)² + h² and BD² = (AD − s)² + h², whose difference is
+    AC² − BD² = 4·AD·s, so
+
+        s = (AC² − BD²) / (4·AD),
+
+    and whose sum is 2·(AD² + s² + h²), so
+
+        h² = (AC² + BD²)/2 − AD² − s².
+
+    The factor is the shear per unit height, cot A = s / h: 0 for a square,
+    positive when AC > BD (the angle at A acute). ValueError when the lengths
+    close no parallelogram (h² ≤ 0, or AD ≤ 0).
+    """
+    if not ad > 0:
+        raise ValueError(f"side AD = {ad} mm: no parallelogram")
+    s = (ac * ac - bd * bd) / (4.0 * ad)
+    h2 = (ac * ac + bd * bd) / 2.0 - ad * ad - s * s
+    if not h2 > 0:
+        raise ValueError(f"AC = {ac}, BD = {bd}, AD = {ad} mm close no parallelogram")
+    return s / math.sqrt(h2)
 
 
 def virtual_square(factor: float, side_mm: float) -> tuple[float, float, float]:
@@ -216,20 +241,17 @@ def load_compensation(run_dir: str | Path) -> RunCompensation:
     naming the file.
     """
     path = Path(run_dir)
-    results = path if path.is_file() else path / "results.json"
+    results = path if safe_read.is_file(path) else path / "results.json"
     run_path = results.parent
-    if not results.is_file():
-        why = "no such run directory" if not run_path.exists() else "it has no results.json"
+    if not safe_read.exists(results):
+        why = (
+            "no such run directory" if not safe_read.exists(run_path) else "it has no results.json"
+        )
         raise UserInputError(
             f"{results}: cannot load the compensation ({why}); give a run directory of a "
             "completed run"
         )
-    try:
-        doc = json.loads(results.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UserInputError(f"{results}: not a readable results document: {exc}") from None
-    if not isinstance(doc, dict):
-        raise UserInputError(f"{results}: not a results document (expected a JSON object)")
+    doc = read_results(results)  # bounded, and every field it reads has its type
     comp = doc.get("compensation")
     if not isinstance(comp, dict) or comp.get("matrix") is None:
         why = comp.get("reason", "none was computed") if isinstance(comp, dict) else "missing"
@@ -245,11 +267,23 @@ def load_compensation(run_dir: str | Path) -> RunCompensation:
             f"{results}: compensation.axes is not upper triangular with a positive diagonal "
             "(docs/reference.md §3: O-XGH shares X and the XY plane with the stage)"
         )
+    cond = float(np.linalg.cond(c))
+    if not cond <= MAX_CONDITION:
+        # a real stage's C is near the identity; 1e300 on its diagonal is no measurement
+        raise UserInputError(
+            f"{results}: compensation.matrix has condition number {cond:.3g} (more than "
+            f"{MAX_CONDITION:g}): not the compensation of a measured stage"
+        )
     if not np.allclose(m @ c, np.eye(3), atol=1e-9):
         raise UserInputError(f"{results}: compensation.matrix is not the inverse of .axes")
     run_id = (doc.get("run") or {}).get("dir") if isinstance(doc.get("run"), dict) else None
     travel, bench = _bench_travel(run_path)
-    u, big_u, k = _axis_uncertainties(doc)
+    try:
+        u, big_u, k = _axis_uncertainties(doc)
+    except (TypeError, ValueError, AttributeError) as exc:
+        raise UserInputError(
+            f"{results}: the angles' uncertainties cannot be read ({exc})"
+        ) from None
     return RunCompensation(
         run=str(run_id or run_path.name),
         source=results,
@@ -265,16 +299,35 @@ def load_compensation(run_dir: str | Path) -> RunCompensation:
 
 def _bench_travel(run_path: Path) -> tuple[dict[str, tuple[float, float]] | None, str | None]:
     """The travel of the bench the run was made on (its campaign.yaml), if recorded."""
+    travel, name, _ = bench_travel_of_run(run_path)
+    return travel, name
+
+
+def bench_travel_of_run(
+    run_path: Path,
+) -> tuple[dict[str, tuple[float, float]] | None, str | None, str]:
+    """(travel, bench name, "") of the bench a run was made on, from its campaign.yaml;
+    (None, None, why not) when it has none or it does not hold a valid bench.
+
+    The transform itself needs no travel; what checks a rewritten program against
+    the stage (``orthod compensate``) must know why it has none.
+    """
     from orthod.config import BenchConfig
 
     campaign = run_path / "campaign.yaml"
+    if not safe_read.exists(campaign):
+        return None, None, f"{campaign} is missing"
     try:
-        data = yaml.safe_load(campaign.read_text(encoding="utf-8"))
+        data = yaml.safe_load(safe_read.read_text(campaign, "settings"))
         bench = BenchConfig.model_validate(data["bench"])
-    except Exception:  # the travel is optional for the transform itself
-        return None, None
+    except safe_read.UnreadableFile as exc:
+        return None, None, str(exc)
+    except (yaml.YAMLError, TypeError, KeyError, ValueError) as exc:
+        return None, None, f"{campaign} holds no valid bench ({type(exc).__name__})"
     travel = bench.travel_mm  # None: the controller's own box, not recorded in the file
-    return (dict(travel) if travel is not None else None), bench.name
+    if travel is None:
+        return None, bench.name, f"bench {bench.name!r} gives no travel_mm (its controller's box)"
+    return dict(travel), bench.name, ""
 
 
 def _axis_uncertainties(

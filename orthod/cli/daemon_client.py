@@ -77,6 +77,10 @@ def serve(
     ] = None,
 ) -> None:
     """Own a bench and serve its HTTP JSON API (docs/reference.md §8; docs at /docs)."""
+    from orthod.errors import UserInputError
+
+    if not 0 <= port <= 65535:
+        raise UserInputError(f"--port {port}: a TCP port is 0 to 65535")
     options = ServeOptions(
         bench_file=bench,
         host=host,
@@ -101,12 +105,10 @@ def submit(
     token_file: TokenFileOpt = None,
 ) -> None:
     """Submit a campaign to the daemon; prints the run id."""
-    from orthod.errors import UserInputError
 
-    try:
-        body = campaign.read_bytes()
-    except OSError as exc:
-        raise UserInputError(f"{campaign}: cannot read: {exc}") from None
+    from orthod.safe_read import read_bytes
+
+    body = read_bytes(campaign, "settings")  # bounded: a FIFO is refused, not waited on
     ctype = "application/json" if campaign.suffix.lower() == ".json" else "application/yaml"
     client = _client(server, token_file)
     code, doc = client.request("POST", "/v1/runs", body=body, content_type=ctype)
@@ -125,8 +127,14 @@ def submit(
         code, results = client.get(f"/v1/runs/{run_id}/results")
         if code == 200:
             from orthod.cli.main import format_summary
+            from orthod.estimate.results import parse_results
 
-            typer.echo(format_summary(results))
+            try:
+                doc = parse_results(results, f"the daemon's results of run {run_id}")
+            except ValueError as exc:
+                _err(str(exc))
+                raise typer.Exit(1) from None
+            typer.echo(format_summary(doc))
     else:
         _, rec = client.get(f"/v1/runs/{run_id}")
         reason = rec.get("reason", "") if isinstance(rec, dict) else ""
