@@ -194,9 +194,12 @@ def test_measure_apply_verify_on_a_klipper_bench(
     runs = tmp_path / "runs" / "measure"
 
     def campaign(name: str) -> Path:
-        path = demo_campaign(tmp_path, bench, name, settle_s=0.0, points=12)
-        doc = yaml.safe_load(path.read_text())
-        doc["output"]["dir"] = str(runs)  # one runs directory, as at the bench
+        # the planner's campaign for this bench (`orthod plan`: U ≈ T/4), so that the
+        # verification can decide orthogonal; settle 0 as the wire sim settles at once
+        doc = yaml.safe_load((ROOT / "configs" / "campaign-decide.yaml").read_text())
+        doc.update(name=name, bench=str(bench), output={"dir": str(runs)})
+        doc["acquisition"]["settle_s"] = 0.0
+        path = tmp_path / f"{name}.yaml"
         path.write_text(yaml.safe_dump(doc, sort_keys=False))
         return path
 
@@ -239,6 +242,9 @@ def test_measure_apply_verify_on_a_klipper_bench(
         for pair in ("xy", "xz", "yz"):
             a = res["angles"][pair]
             assert abs(a["angle_deg"] - 90.0) < 2 * a["U_deg"], (pair, a)
+            assert a["verdict"] == "orthogonal", (pair, a)
+        measured = json.loads((run / "results.json").read_text())
+        assert all(measured["angles"][p]["verdict"] == "non-orthogonal" for p in expected)
         report = (verify / "report.html").read_text()
         assert "through the firmware" in report and f"{expected['xy']:+.9f}" in report
         # the firmware got the orthogonal-frame targets as G-code: the first point's
