@@ -510,20 +510,6 @@ def load_campaign(path: str | Path) -> LoadedCampaign:
     )
 
 
-def plan_problems_error(loaded: LoadedCampaign, problems: list[str], what: str) -> ConfigError:
-    """Plan problems as a ConfigError naming, for each, the field it comes from and its line."""
-    from orthod.campaign.plan import problem_path
-
-    located = []
-    for text in problems:
-        field, key = problem_path(loaded.campaign, text)
-        line = loaded.lines.get(key) or loaded.lines.get(key[:2])
-        located.append((field, line, text))
-    err = ConfigError(str(loaded.path), located)
-    err.args = (f"{loaded.path}: {what}:\n" + str(err),)
-    return err
-
-
 def campaign_from_data(data: Any, source: str = "<request>") -> CampaignConfig:
     """Validate a campaign given as data (the daemon's submissions)."""
     return validate_file(CampaignConfig, data, Path(source), {})

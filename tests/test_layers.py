@@ -23,7 +23,6 @@ SIM_USERS = ("orthod.study", "orthod.cli")
 
 #: (importer, imported): the arrows against the table that remain, and why
 KNOWN_ARROWS = {
-    ("orthod.config", "orthod.campaign.plan"): "plan problems' field paths (problem_path)",
     ("orthod.config", "orthod.estimate.settings"): "config re-exports the analysis settings",
     ("orthod.config", "orthod.estimate.angles"): "pair names of the campaign's analysis",
     ("orthod.config", "sim_backends.config"): "a bench's sim: section is the simulator's model",
@@ -33,11 +32,10 @@ KNOWN_ARROWS = {
 }
 #: import circles that remain (a circle found must lie inside one of these)
 KNOWN_CIRCLES = [
+    # the plan and its time model, rounds and limits (inside orthod.campaign)
     {
-        "orthod.config",
         "orthod.campaign.plan",
         "orthod.campaign.stage_limits",
-        "orthod.campaign.bench_access",
         "orthod.campaign.rounds",
         "orthod.campaign.timing",
     },

@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drivers.base import outside_travel, vec3
-from orthod.config import BenchConfig, CampaignConfig
+from orthod.config import BenchConfig, CampaignConfig, LoadedCampaign
+from orthod.errors import ConfigError
 
 Vec3 = tuple[float, float, float]
 CommandFor = Callable[[np.ndarray], np.ndarray]  # targets (N, 3) → stage commands (N, 3), mm
@@ -355,3 +356,15 @@ def check_campaign(
         sampling_warnings(campaign, read_time, bench.sample_period_s, module_period)
     )
     return plan
+
+
+def plan_problems_error(loaded: LoadedCampaign, problems: list[str], what: str) -> ConfigError:
+    """Plan problems as a ConfigError naming, for each, the field it comes from and its line."""
+    located = []
+    for text in problems:
+        field, key = problem_path(loaded.campaign, text)
+        line = loaded.lines.get(key) or loaded.lines.get(key[:2])
+        located.append((field, line, text))
+    err = ConfigError(str(loaded.path), located)
+    err.args = (f"{loaded.path}: {what}:\n" + str(err),)
+    return err

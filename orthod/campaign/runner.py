@@ -25,6 +25,7 @@ from orthod.campaign.plan import (
     check_campaign,
     check_resolvable,
     check_sensor_ranges,
+    plan_problems_error,
     work_centre,
 )
 from orthod.campaign.reanalysis import (
@@ -36,12 +37,7 @@ from orthod.campaign.reanalysis import (
 )
 from orthod.campaign.rounds import in_rounds, round_of
 from orthod.campaign.sequencer import Progress, RunControl, Sequencer
-from orthod.config import (
-    BenchConfig,
-    LoadedCampaign,
-    plan_problems_error,
-    resolved_campaign_dict,
-)
+from orthod.config import BenchConfig, LoadedCampaign, resolved_campaign_dict
 from orthod.errors import EstimationError, RunFailed, StorageError, UserInputError
 from orthod.estimate.analysis import analyze
 from orthod.estimate.results import CompensationApplied, Results, RunRef

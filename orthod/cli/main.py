@@ -367,7 +367,7 @@ def check(campaign: Annotated[Path, typer.Argument(help="campaign YAML file")]) 
     for warning in plan.warnings:
         err(f"warning: {warning}")
     if plan.problems:
-        from orthod.config import plan_problems_error
+        from orthod.campaign.plan import plan_problems_error
 
         raise plan_problems_error(
             loaded, plan.problems, f"{len(plan.problems)} problem(s); nothing would move"
