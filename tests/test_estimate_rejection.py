@@ -3,45 +3,39 @@ analysis, with a robust start: one far reading never drags the first fit."""
 
 from __future__ import annotations
 
-import csv
+import dataclasses
 import math
-import shutil
 from pathlib import Path
 
 import compensation_helpers
 import numpy as np
 import pytest
 
-from orthod.campaign.reanalysis import analyze_run_dir
 from orthod.estimate import batch, rejection
+from orthod.estimate.analysis import analyze
 from orthod.estimate.lines import fit_with_rejection
+from orthod.estimate.settings import AnalysisConfig
+from orthod.store import read_samples, to_trajectories
 
 demo_dir = compensation_helpers.demo_dir
 demo_run = compensation_helpers.demo_run
 
 
-def _with_gross_error(run: Path, dst: Path, row: int, value: str) -> Path:
-    """A copy of a run directory whose samples.csv row ``row`` has u_mm = value."""
-    shutil.copytree(run, dst)
-    rows = list(csv.reader((dst / "samples.csv").read_text().splitlines()))
-    col = rows[0].index("u_mm")
-    rows[row][col] = value
-    with (dst / "samples.csv").open("w", newline="") as f:
-        csv.writer(f).writerows(rows)
-    return dst
-
-
 @pytest.mark.parametrize("add", [30.0, 1000.0, math.inf], ids=["+30mm", "+1000mm", "1e300"])
 def test_one_gross_reading_in_the_demo_is_rejected_and_the_angles_stay(
-    demo_run: Path, tmp_path: Path, add: float
+    demo_run: Path, add: float
 ) -> None:
-    clean = analyze_run_dir(demo_run)
-    rows = list(csv.reader((demo_run / "samples.csv").read_text().splitlines()))
-    col = rows[0].index("u_mm")
-    value = "1e300" if math.isinf(add) else repr(float(rows[10][col]) + add)
-    bad = analyze_run_dir(_with_gross_error(demo_run, tmp_path / "run", 10, value))
-    x = bad.lines["x"]
-    assert x.rejected == [int(rows[10][rows[0].index("index")])] and x.used == 24
+    """The estimator itself, on the demo's samples with one u reading made gross
+    (the input layer refuses such a samples.csv row; the estimator must not need it)."""
+    cfg = AnalysisConfig(threshold_deg=0.05)
+    trajs = to_trajectories(read_samples(demo_run / "samples.csv"))
+    clean = analyze(trajs, cfg)
+    x = trajs[0]
+    s = np.array(x.s, dtype=float)
+    s[9, 0] = 1e300 if math.isinf(add) else s[9, 0] + add
+    bad = analyze([dataclasses.replace(x, s=s), *trajs[1:]], cfg)
+    line = bad.lines["x"]
+    assert line.rejected == [int(x.index[9])] and line.used == len(x.index) - 1
     for pair, a in bad.angles.items():
         ref = clean.angles[pair]
         assert a.U_deg is not None and math.isfinite(a.U_deg), pair
