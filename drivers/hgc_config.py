@@ -7,7 +7,13 @@ from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from drivers.analog import ChannelScale, check_model, preset_scale, reading_resolution_mm
+from drivers.analog import (
+    ChannelScale,
+    check_input_range_v,
+    check_model,
+    preset_scale,
+    reading_resolution_mm,
+)
 from drivers.settings import Range, SensorsSettings, Strict, require_all
 
 
@@ -56,6 +62,10 @@ class HgcModbusAiConfig(SensorsSettings):
         "point are spaced by it. 0: every read is taken as new (reads back to back)",
     )
     channels: dict[Literal["a", "b", "c"], HgcChannel]
+
+    _input_range = field_validator("input_range_v")(
+        classmethod(lambda cls, v: check_input_range_v(v))
+    )
 
     @field_validator("channels")
     @classmethod

@@ -6,7 +6,6 @@ directory and the same results.
 
 from __future__ import annotations
 
-import json
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ from orthod.campaign.plan import (
     check_campaign,
     check_resolvable,
     check_sensor_ranges,
+    plan_problems_error,
     work_centre,
 )
 from orthod.campaign.reanalysis import (
@@ -36,12 +36,7 @@ from orthod.campaign.reanalysis import (
 )
 from orthod.campaign.rounds import in_rounds, round_of
 from orthod.campaign.sequencer import Progress, RunControl, Sequencer
-from orthod.config import (
-    BenchConfig,
-    LoadedCampaign,
-    plan_problems_error,
-    resolved_campaign_dict,
-)
+from orthod.config import BenchConfig, LoadedCampaign, resolved_campaign_dict
 from orthod.errors import EstimationError, RunFailed, StorageError, UserInputError
 from orthod.estimate.analysis import analyze
 from orthod.estimate.results import CompensationApplied, Results, RunRef
@@ -259,14 +254,8 @@ def _out_of_range_message(
 def _lost_in_events(store: RunStore) -> bool:
     """Whether the run's own events say the stage position was lost and not re-homed since."""
     lost = False
-    path = store.path / "events.jsonl"
-    if not path.exists():
-        return False
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            kind = json.loads(line).get("event")
-        except (ValueError, AttributeError):
-            continue  # a torn last line
+    for event in read_events(store.events_path):
+        kind = event.get("event")
         if kind == "position_lost":
             lost = True
         elif kind == "homed":
@@ -341,6 +330,7 @@ def _open_store(
     resume_dir: Path | None,
     output_dir: Path | None,
     run_dir: Path | None,
+    plan: Plan,
 ) -> tuple[RunStore, set[tuple[str, int, int]], float]:
     """The run's store: the resumed directory (its points done and the bench time it
     reached), the caller's reserved ``run_dir``, or a new directory under the output."""
@@ -356,6 +346,20 @@ def _open_store(
             raise UserInputError(
                 f"--resume {resume_dir}: the campaign differs from the run's own campaign.yaml"
             )
+        planned = {p.key for t in plan.trajectories for p in (*t.points, *t.returns)}
+
+        def in_plan(sample: Sample) -> str | None:
+            if sample.key in planned:
+                return None
+            # adopting it would analyse a point the campaign never asked for
+            return (
+                f"point (trajectory {sample.trajectory!r}, index {sample.index}, pass "
+                f"{sample.pass_}) is not in the campaign's plan: --resume continues only "
+                "the points the campaign plans; restore the run's samples.csv"
+            )
+
+        # checked before the store truncates anything: a refused resume changes no file
+        read_samples(resume_dir / "samples.csv", in_plan)
         store = RunStore(resume_dir)
         store.open(truncate_to_rows=0)
         rows = read_samples(store.samples_path)
@@ -408,7 +412,12 @@ def execute(
         )
     try:
         store, done, time_offset_s = _open_store(
-            loaded, resolved, resume_dir=resume_dir, output_dir=output_dir, run_dir=run_dir
+            loaded,
+            resolved,
+            resume_dir=resume_dir,
+            output_dir=output_dir,
+            run_dir=run_dir,
+            plan=plan,
         )
         if compensation is not None and resume_dir is None:
             atomic_write_text(
@@ -524,7 +533,7 @@ def execute(
                 rows = [r for r in rows if round_of(r.index, acq.looks_planned) < looks.looks_used]
             try:
                 results = analyze(
-                    to_trajectories(rows),
+                    to_trajectories(rows, [t.name for t in campaign.trajectories]),
                     campaign.analysis,
                     resolution_mm=bench.sensor_resolution_mm,
                 )
