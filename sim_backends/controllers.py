@@ -17,20 +17,42 @@ is refused when the bench file is loaded, naming what is available.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import Literal, Protocol
 
 from drivers.base import AxisLimits, StageLimits
 from drivers.grbl.settings import GrblSettings
 from drivers.zaber.settings import ZaberAxisSettings, accel_data, speed_data, zaber_limits
 
-if TYPE_CHECKING:  # the settings model imports this table, not the reverse
-    from sim_backends.config import SimStageConfig
-
 #: every controller a bench file may name under ``sim.stage.controller``
 ControllerName = Literal["grbl", "zaber", "klipper"]
 CONTROLLER_NAMES: tuple[str, ...] = ("grbl", "zaber", "klipper")
+
+
+class SimStageConfig(Protocol):
+    """The physical stage a controller's settings derive from (``sim.stage`` of a bench file).
+
+    ``sim_backends.config.SimStageConfig`` (the settings model) has these
+    fields; the model imports this table to validate ``controller``, so the
+    table names only what it reads and imports no model.
+    """
+
+    @property
+    def controller(self) -> ControllerName: ...
+    @property
+    def steps_per_mm(self) -> float:
+        """Motor (micro)steps per mm, every axis."""
+        ...
+
+    @property
+    def max_rate_mm_min(self) -> float: ...
+    @property
+    def accel_mm_s2(self) -> float: ...
+    @property
+    def soft_limits(self) -> bool: ...
+    @property
+    def travel_mm(self) -> Mapping[Literal["x", "y", "z"], tuple[float, float]]: ...
 
 
 @dataclass(frozen=True)

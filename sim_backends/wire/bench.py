@@ -29,9 +29,7 @@ module's period in wall seconds, ``sim.sensors.sample_period_s × time_scale``
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any, Literal, Protocol
+from typing import Any
 
 from drivers.base import AXES, Clock
 from drivers.registry import settings_model
@@ -43,45 +41,14 @@ from sim_backends.wire.dro import DroEmulator
 from sim_backends.wire.faults import WireFaults
 from sim_backends.wire.grbl import BoardSettings, GrblEmulator
 from sim_backends.wire.modbus import AnalogInputModule, CounterModule, ModbusLineServer
+from sim_backends.wire.serving import StageServer, WireContext, WireController, WireOptions
 from sim_backends.wire.zaber import zaber_build, zaber_faults, zaber_section
 
 #: model seconds per wall second when time_scale is 0: settling is always over
 _INSTANT_RATE = 1e9
 
 
-class StageServer(Protocol):
-    """A wire emulator of a stage controller, serving the bench's physical model."""
-
-    @property
-    def url(self) -> str:
-        """Where its clients reach it (``socket://127.0.0.1:PORT``, ``http://…``)."""
-        ...
-
-    def start(self) -> object: ...
-    def stop(self) -> None: ...
-
-
-@dataclass(frozen=True)
-class WireController:
-    """How a simulated bench serves one stage controller (``sim.stage.controller``).
-
-    - ``build(wire, port)``: the emulator on ``port`` (0: a free one), driven by
-      ``wire.model`` and ``wire.clock``, with ``wire.faults``, ``wire.options``;
-    - ``bench_section(wire, server)``: (buses, stage): the ``buses:`` entries the
-      real driver needs (empty for a driver with its own transport) and its
-      ``stage:`` section, pointed at ``server`` (validated with the driver's
-      own settings model by :meth:`WireBench.bench_dict`);
-    - ``set_faults(server, faults)``: give it its part of new WireFaults.
-    """
-
-    build: Callable[[WireBench, int], StageServer]
-    bench_section: Callable[
-        [WireBench, StageServer], tuple[dict[str, dict[str, Any]], dict[str, Any]]
-    ]
-    set_faults: Callable[[StageServer, WireFaults], None]
-
-
-def _grbl_build(wire: WireBench, port: int) -> StageServer:
+def _grbl_build(wire: WireContext, port: int) -> StageServer:
     st = wire.sim.stage
     return GrblEmulator(
         wire.model,
@@ -102,7 +69,7 @@ def _grbl_build(wire: WireBench, port: int) -> StageServer:
 
 
 def _grbl_section(
-    wire: WireBench, server: StageServer
+    wire: WireContext, server: StageServer
 ) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
     st = wire.sim.stage
     buses = {"motion": {"port": server.url, "baudrate": 115200, "timeout_s": 1.0}}
@@ -157,27 +124,6 @@ class ScaledWallClock(Clock):
     def sleep(self, seconds: float) -> None:
         if seconds > 0 and self.time_scale > 0:
             time.sleep(seconds * self.time_scale)
-
-
-@dataclass(frozen=True)
-class WireOptions:
-    """How the simulated hardware is wired and addressed (the bench file says the same)."""
-
-    encoders: Literal["modbus-counter", "dro-ascii"] = "modbus-counter"
-    sensors_device_id: int = 1
-    sensors_function: Literal[3, 4] = 3
-    encoders_device_id: int = 2
-    encoders_function: Literal[3, 4] = 4
-    word_order: Literal["little", "big"] = "little"
-    counts_per_mm: float | None = None  # default: 1 / sim.encoders.resolution_mm
-    dro_decimals: int | None = None  # default: from the encoder resolution
-    baudrate: int = 115200  # written into the bench file for the RS-485 line
-    timeout_s: float = 0.2
-    retries: int = 2
-    homing_enabled: bool = True  # GRBL powers up locked ([MSG:'$H'|'$X' to unlock])
-    grbl_resets_on_open: bool = False  # an Arduino with DTR auto-reset: banner on every open
-    port_base: int | None = None  # rs485, motion, dro at base, base+1, base+2; else free ports
-    zaber_layout: Literal["chain", "controller"] = "chain"  # Zaber: 3 devices, or 3 axes of one
 
 
 class WireBench:

@@ -59,21 +59,18 @@ import contextlib
 import socket
 import threading
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from drivers.base import Clock
 from sim_backends.bench import BenchModel
 from sim_backends.steps import lround
-from sim_backends.wire.faults import STREAM_ZABER, FaultDice, ZaberFaults
+from sim_backends.wire.faults import STREAM_ZABER, FaultDice, WireFaults, ZaberFaults
 from sim_backends.wire.grbl.motion import Move
 from sim_backends.wire.lines import SocketLine
 from sim_backends.wire.loopback import LOOPBACK
-
-if TYPE_CHECKING:  # the bench imports this module for its row, not the reverse
-    from sim_backends.wire.bench import StageServer, WireBench
-    from sim_backends.wire.faults import WireFaults
+from sim_backends.wire.serving import StageServer, WireContext
 
 #: device units (manual, "Physical Units")
 VELOCITY_UNITS = 1.6384
@@ -480,7 +477,7 @@ class ZaberEmulator(SocketLine):
 
 
 # -- this controller's row in a simulated bench (sim.stage.controller: zaber) ----------------
-def zaber_build(wire: WireBench, port: int) -> ZaberEmulator:
+def zaber_build(wire: WireContext, port: int) -> ZaberEmulator:
     """The emulator of ``wire``'s stage: its model, clock, faults and ``zaber_layout``."""
     return ZaberEmulator(
         wire.model,
@@ -494,7 +491,7 @@ def zaber_build(wire: WireBench, port: int) -> ZaberEmulator:
 
 
 def zaber_section(
-    wire: WireBench, server: StageServer
+    wire: WireContext, server: StageServer
 ) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
     """(buses, stage): the bench file's ``zaber`` bus and ``stage:`` section of the real
     ``zaber`` driver pointed at ``server`` (docs/reference.md §12)."""

@@ -11,16 +11,14 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from drivers.base import AXES
 from sim_backends.config import SimConfig
 from sim_backends.wire.faults import WireFaults
 from sim_backends.wire.klipper.moonraker import MoonrakerEmulator
 from sim_backends.wire.klipper.printer import KlipperConfig, KlippyHost, skew_factor
-
-if TYPE_CHECKING:  # the wire bench imports this module for its row, not the reverse
-    from sim_backends.wire.bench import StageServer, WireBench
+from sim_backends.wire.serving import StageServer, WireContext
 
 #: the emulated steppers: 200 full steps per turn, 16 microsteps
 FULL_STEPS = 200
@@ -53,7 +51,7 @@ def klipper_config(sim: SimConfig) -> KlipperConfig:
     )
 
 
-def serve(wire: WireBench, port: int) -> MoonrakerEmulator:
+def serve(wire: WireContext, port: int) -> MoonrakerEmulator:
     """The emulator of ``wire``'s bench (its model, clock and faults) on ``port`` (0: free).
 
     The simulated printer was homed before orthod connected, at the model's
@@ -70,7 +68,7 @@ def serve(wire: WireBench, port: int) -> MoonrakerEmulator:
 
 
 def bench_section(
-    wire: WireBench, server: StageServer
+    wire: WireContext, server: StageServer
 ) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
     """No bus (Moonraker is its own transport) and the ``driver: klipper`` stage section."""
     st = wire.sim.stage
