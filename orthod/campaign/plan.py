@@ -350,7 +350,7 @@ def check_campaign(
     from orthod.campaign.timing import set_duration, timing_of_bench
 
     timing = timing_of_bench(bench, campaign)
-    set_duration(plan, campaign, bench, timing)
+    set_duration(plan, campaign, bench, timing)  # until: decided: the rounds' maximum
     read_time = timing.read_s
     plan.warnings.extend(
         sampling_warnings(campaign, read_time, bench.sample_period_s, module_period)

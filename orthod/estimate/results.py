@@ -350,6 +350,21 @@ class RunRef(_Record):
 # --------------------------------------------------------------- document
 
 
+class ToDecide(_Record):
+    """The planner's campaign, from this run, that would decide the pairs U left undecided
+    (orthod.campaign.runner.planner_answer; docs/reference.md §5)."""
+
+    pairs: list[str]
+    tur: float
+    reachable: bool | None = None
+    U_deg: dict[str, float] | None = None  # the planned U of each pair
+    duration_s: float | None = None
+    passes: int | None = None
+    limiting: str | None = None
+    max_time_min: float | None = None
+    error: str | None = None  # why the planner could not plan
+
+
 class Results(_Record):
     """results.json (docs/reference.md §5), in the order the estimator writes it."""
 
@@ -369,6 +384,7 @@ class Results(_Record):
     calibration: Calibration | None = None
     incomplete: dict[str, int] | None = None  # trajectories with < 3 points
     decision: RunDecision | None = None  # until: decided runs only
+    to_decide: ToDecide | None = None  # a run with pairs U left undecided
     run: RunRef | None = None
     compensation_applied: CompensationApplied | None = None
     meta: dict[str, Any] | None = None  # orthod.traceability.run_meta

@@ -34,11 +34,62 @@ def _verdict_u(a: AngleRecord) -> float | None:
     return a.U_deg
 
 
-def plan_command(bench_file: str | None, run_dir: str, tur_needed: float) -> str:
-    """The planner's command line that designs, from this run, the campaign that decides."""
+def plan_command(
+    bench_file: str | None, run_dir: str, tur_needed: float, pairs: list[str] | None = None
+) -> str:
+    """The planner's command line that designs, from this run, the campaign that decides
+    (``pairs``: the pairs to decide, when not all three)."""
     bench = bench_file or "BENCH.yaml"
     extra = f" --tur {tur_needed:.1f}" if tur_needed > TUR_GOAL else ""
+    if pairs is not None and sorted(pairs) != ["xy", "xz", "yz"]:
+        extra += f" --pairs {','.join(pairs)}"
     return f"orthod plan {bench} --from {run_dir}{extra}"
+
+
+def undecided_by_u(results: Results) -> dict[str, float]:
+    """Pairs undecided because U straddles T, each with the TUR that would decide it
+    (T/|T − |dev||, at least 4); a pair at the threshold itself, or undecided for
+    another reason, is not listed."""
+    if results.threshold_deg is None:
+        return {}
+    thr = float(results.threshold_deg)
+    out = {}
+    for pair, a in results.angles.items():
+        big_u = _verdict_u(a)
+        if a.verdict != "undecided" or a.deviation_deg is None or big_u is None:
+            continue
+        dev = abs(float(a.deviation_deg))
+        gap = abs(thr - dev)
+        if dev + big_u <= thr or dev - big_u > thr or gap < 1e-3 * thr:
+            continue
+        out[pair] = max(TUR_GOAL, thr / gap)
+    return out
+
+
+def planner_answer_text(results: Results, command: str) -> str | None:
+    """The planner's answer from this run (results.json ``to_decide``), in words."""
+    ans = results.to_decide
+    if ans is None or results.threshold_deg is None:
+        return None
+    if ans.error:
+        return f"the planner could not plan from this run ({ans.error}); try: {command}"
+    worst = max((float(v) for v in (ans.U_deg or {}).values()), default=float("nan"))
+    minutes = float(ans.duration_s if ans.duration_s is not None else float("nan")) / 60.0
+    what = (
+        f"{ans.passes or 1}-pass campaign reaching U = {worst:.4f}° "
+        f"(TUR {float(results.threshold_deg) / worst:.1f}) on {', '.join(ans.pairs)} "
+        f"in about {minutes:.1f} min"
+    )
+    if ans.reachable:
+        return (
+            f"the planner's answer from this run: a {what}; write it with: "
+            f"{command} -o CAMPAIGN.yaml"
+        )
+    return (
+        "the planner's answer from this run: out of reach within "
+        f"{float(ans.max_time_min or 120):g} min; the best is a {what}; "
+        f"{ans.limiting or ''}; see: {command}"
+    )
 
 
 def undecided_advice(results: Results, *, run_dir: str, bench_file: str | None) -> list[str]:
@@ -76,6 +127,14 @@ def undecided_advice(results: Results, *, run_dir: str, bench_file: str | None) 
             f"deviation is {gap:.4f}° from T); a campaign reaching U < {gap:.4f}° "
             f"(TUR ≥ {needed:.1f}) would decide it: " + plan_command(bench_file, run_dir, needed)
         )
+    needed_all = undecided_by_u(results)
+    if needed_all:
+        text = planner_answer_text(
+            results,
+            plan_command(bench_file, run_dir, max(needed_all.values()), list(needed_all)),
+        )
+        if text is not None:
+            out.append(text)
     return out
 
 
