@@ -22,7 +22,7 @@ import yaml
 from drivers.analog import preset_scale, raw_to_volts
 from drivers.bus import Bus
 from drivers.hgc import AiChannel, HgcModbusAi
-from orthod.campaign.plan import check_campaign
+from orthod.campaign.check import check_campaign
 from orthod.campaign.runner import execute
 from orthod.config import load_campaign
 from orthod.store import SAMPLES_HEADER, read_events, read_samples

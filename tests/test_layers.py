@@ -27,21 +27,11 @@ KNOWN_ARROWS = {
     ("orthod.config", "orthod.estimate.angles"): "pair names of the campaign's analysis",
     ("orthod.config", "sim_backends.config"): "a bench's sim: section is the simulator's model",
     ("orthod.store", "orthod.estimate.analysis"): "samples.csv rows as TrajectorySamples",
-    ("orthod.campaign.plan", "sim_backends.bench"): "check predicts readings with the sim model",
+    ("orthod.campaign.check", "sim_backends.bench"): "check predicts readings with the sim model",
     ("orthod.campaign.bench_access", "sim_backends.devices"): "opening a simulated bench",
 }
 #: import circles that remain (a circle found must lie inside one of these)
-KNOWN_CIRCLES = [
-    # the plan and its time model, rounds and limits (inside orthod.campaign)
-    {
-        "orthod.campaign.plan",
-        "orthod.campaign.stage_limits",
-        "orthod.campaign.rounds",
-        "orthod.campaign.timing",
-    },
-    {"sim_backends.controllers", "sim_backends.config"},
-    {"sim_backends.wire.bench", "sim_backends.wire.zaber", "sim_backends.wire.klipper"},
-]
+KNOWN_CIRCLES: list[set[str]] = []  # none left: a circle found is new
 
 
 def _modules() -> dict[str, Path]:

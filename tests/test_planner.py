@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from orthod.campaign.plan import check_campaign
+from orthod.campaign.check import check_campaign
 from orthod.config import load_campaign
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -10,7 +10,8 @@ import pytest
 import yaml
 from benchfiles import demo_campaign, sim_bench
 
-from orthod.campaign.plan import build_plan, check_campaign
+from orthod.campaign.check import check_campaign
+from orthod.campaign.plan import build_plan
 from orthod.campaign.rounds import in_rounds, points_per_round
 from orthod.campaign.runner import execute
 from orthod.campaign.sequencer import Progress, RunControl

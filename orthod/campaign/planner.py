@@ -243,7 +243,7 @@ def inputs_of_bench(
             )
         noise = max(v[2] for v in known.values())
         src["noise_sd_mm"] = Sourced(noise, "the sensor models' repeatability (datasheet)")
-        from orthod.campaign.runner import sensor_half_ranges_mm
+        from orthod.campaign.plan import sensor_half_ranges_mm
 
         half = min(sensor_half_ranges_mm(bench).values())
         src["half_range_mm"] = Sourced(half, "sensors.channels (their models' or mm_per_volt)")

@@ -18,13 +18,14 @@ import numpy as np
 from drivers.base import Bench, EventSink, Stage
 from drivers.errors import DeviceError, SensorOutOfRange
 from orthod.campaign.bench_access import open_bench
+from orthod.campaign.check import check_campaign
 from orthod.campaign.looks import SequentialLooks
 from orthod.campaign.plan import (
     Plan,
-    check_campaign,
     check_resolvable,
     check_sensor_ranges,
     plan_problems_error,
+    sensor_half_ranges_mm,
     work_centre,
 )
 from orthod.campaign.reanalysis import (
@@ -155,21 +156,6 @@ def resumed_compensation(resume_dir: Path, given: Compensation | None) -> Compen
         axis_u_deg=None,
         axis_U_deg=None,
     )
-
-
-def sensor_half_ranges_mm(cfg: BenchConfig) -> dict[str, float]:
-    """Half the measuring range of each sensor, mm (the 0–5 V output spans ±R)."""
-    from drivers.analog import FULL_SCALE_V, HGC_MODELS
-
-    if cfg.sim is not None:
-        half = HGC_MODELS[cfg.sim.sensors.model][1]
-        return dict.fromkeys("abc", half)
-    if cfg.sensors is None:  # BenchConfig refuses a hardware bench without sensors
-        raise ValueError(f"bench {cfg.name!r} has no sensors")
-    return {
-        name: abs(ch.scale().mm_per_volt) * FULL_SCALE_V / 2
-        for name, ch in cfg.sensors.channels.items()
-    }
 
 
 def _preflight_hardware(

@@ -333,7 +333,8 @@ def analyze(
 @app.command()
 def check(campaign: Annotated[Path, typer.Argument(help="campaign YAML file")]) -> None:
     """Validate a campaign and its bench and predict every point; moves nothing."""
-    from orthod.campaign.plan import check_campaign, check_resolvable
+    from orthod.campaign.check import check_campaign
+    from orthod.campaign.plan import check_resolvable
     from orthod.config import load_campaign
 
     loaded = load_campaign(campaign)

@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from orthod.campaign.plan import Plan, check_campaign, check_resolvable, problem_path
+from orthod.campaign.check import check_campaign
+from orthod.campaign.plan import Plan, check_resolvable, problem_path
 from orthod.config import (
     BenchConfig,
     LoadedCampaign,

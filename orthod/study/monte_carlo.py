@@ -31,7 +31,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from drivers.base import AXES
-from orthod.campaign.plan import Plan, check_campaign
+from orthod.campaign.check import check_campaign
+from orthod.campaign.plan import Plan
 from orthod.config import (
     AcquisitionConfig,
     AnalysisConfig,
