@@ -119,7 +119,8 @@ stage:
     x: [0, 50]            # anything is sent, exit 2 naming the axis and the limit);
     y: [0, 50]            # it must lie inside each axis's limit.min..limit.max as
     z: [0, 50]            # the device reports it (a travel outside them is refused
-                          # when the stage connects, and by `orthod check`, naming both)
+                          # when the stage connects, and by `orthod check`, naming both).
+                          # Optional: left out, the box is each axis's limit.min..limit.max
   home_on_start: false    # true: `home` every axis when the stage first connects.
                           # false: an axis without a reference position (warning
                           # WR/WH, e.g. after power-up) is refused, naming it:

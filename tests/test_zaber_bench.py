@@ -305,3 +305,24 @@ def test_the_shipped_zaber_bench_loads_and_opens_a_zaber_stage_on_its_bus() -> N
     bad["stage"]["axes"]["z"] = {"device": 1, "axis": 1, "microstep_mm": 0.001}
     with pytest.raises(Exception, match="x and z are both device 1 axis 1"):
         BenchConfig.model_validate(bad)
+
+
+def test_a_bench_without_travel_mm_takes_the_devices_limits_as_its_box(
+    served, cli, tmp_path: Path
+) -> None:
+    _, path, emu = served()
+    data = yaml.safe_load(path.read_text())
+    del data["stage"]["travel_mm"]
+    bare = tmp_path / "zaber-no-travel.yaml"
+    bare.write_text(yaml.safe_dump(data, sort_keys=False))
+    code, out, err = cli("devices", "move", str(bare), "--to", "24,25,26", "--json")
+    assert code == 0, err
+    assert json.loads(out)["stage"] == pytest.approx({"x": 24.0, "y": 25.0, "z": 26.0})
+    # past the device's limit.max (50 mm of the simulated stage): refused before it is sent
+    sent = len(emu.received)
+    code, _, err = cli("devices", "move", str(bare), "--to", "10,10,50.002")
+    assert code == 2
+    assert "limit.max of axis z" in err
+    assert not any(" move " in r for r in emu.received[sent:])
+    code, _, err = cli("check", str(demo_campaign(tmp_path, bare, "no-travel")))
+    assert code == 0, err

@@ -54,6 +54,8 @@ class ZaberConfig(StageSettings):
 
     #: Zaber ASCII talks at 115200 baud; the bus uses it when the bench file gives none
     default_baudrate: ClassVar[int | None] = ZABER_BAUDRATE
+    #: SPEC §12: travel_mm is optional; the devices' limit.min..limit.max is the box
+    travel_from_controller: ClassVar[bool] = True
 
     @field_validator("axes")
     @classmethod
