@@ -91,9 +91,10 @@ def analyze_run_dir(run_dir: Path, analysis: AnalysisConfig | None = None) -> Re
         analysis = _section(AnalysisConfig, "analysis", data, lines, path)
     bench = _section(BenchConfig, "bench", data, lines, path)
     resolution = bench.sensor_resolution_mm() if bench is not None else 0.0
-    check = readings_in_range(bench) if bench is not None else None
+    # a reading outside the sensor's range goes to the estimator's gross-error
+    # rule (a rejected point); readings_in_range is there for callers that refuse
     order = campaign_order(data)
-    trajs = to_trajectories(read_samples(run_dir / "samples.csv", check), order)
+    trajs = to_trajectories(read_samples(run_dir / "samples.csv"), order)
     results = analyze_partial(trajs, analysis, resolution)
     applied = read_applied(run_dir)
     if applied is not None:
