@@ -71,6 +71,7 @@ from sim_backends.wire.grbl.motion import Move
 from sim_backends.wire.lines import SocketLine
 from sim_backends.wire.loopback import LOOPBACK
 from sim_backends.wire.serving import StageServer, WireContext
+from sim_backends.wire.ticker import MotionTicker
 
 #: device units (manual, "Physical Units")
 VELOCITY_UNITS = 1.6384
@@ -144,6 +145,7 @@ class ZaberEmulator(SocketLine):
         self.sent: list[str] = []
         self.checksum_replies = False
         self._lock = threading.RLock()
+        self._ticker = MotionTicker(self.advance, name="wire-zaber-motion")
         st = model.cfg.stage
         step = 1.0 / st.steps_per_mm
         here = np.asarray(model.commanded, dtype=float)
@@ -169,8 +171,6 @@ class ZaberEmulator(SocketLine):
         self.home_usteps = [lround(float(h) / step) for h in st.home_mm]
         self._moved = False  # an axis moved since the model last followed
         self._conn: socket.socket | None = None
-        self._motion_stop = threading.Event()
-        self._motion_thread: threading.Thread | None = None
 
     # -- addressing --------------------------------------------------------------
     @property
@@ -182,23 +182,10 @@ class ZaberEmulator(SocketLine):
 
     # -- motion -------------------------------------------------------------------
     def on_start(self) -> None:
-        self._motion_stop.clear()
-        self._motion_thread = threading.Thread(
-            target=self._motion_loop, name="wire-zaber-motion", daemon=True
-        )
-        self._motion_thread.start()
+        self._ticker.start()
 
     def on_stop(self) -> None:
-        self._motion_stop.set()
-        if self._motion_thread is not None:
-            self._motion_thread.join(5.0)
-            self._motion_thread = None
-
-    def _motion_loop(self) -> None:
-        # Completions depend on the clock only; this makes them happen (and the
-        # rulers follow) when nobody asks.
-        while not self._motion_stop.wait(0.002):
-            self.advance()
+        self._ticker.stop()
 
     def _position(self, ax: EmulatedAxis, now: float) -> int:
         if ax.motion is None:

@@ -116,6 +116,7 @@ from sim_backends.wire.grbl.board import (
     eeprom,
 )
 from sim_backends.wire.grbl.motion import Move
+from sim_backends.wire.ticker import MotionTicker
 
 
 class GrblMachine:
@@ -143,6 +144,7 @@ class GrblMachine:
         self.resets = 0
         self.sent: list[str] = []
         self._lock = threading.RLock()
+        self._ticker = MotionTicker(self.advance, name="wire-grbl-motion")
         self._planner: list[Move] = []  # [0] is executing once started
         self._alarm = board.homing_enabled  # locked until $H or $X (main.c HOMING_INIT_LOCK)
         self._critical = False  # ALARM:1/2: nothing but a reset is acted on
@@ -163,8 +165,6 @@ class GrblMachine:
         self._generation = 0  # bumped by every reset: lines queued before it are flushed
         self._report_wco = 0  # report.c refresh counters
         self._report_ovr = 0
-        self._motion_thread: threading.Thread | None = None
-        self._motion_stop = threading.Event()
         self.modal = Modal()
 
     # -- settings -----------------------------------------------------------------
@@ -197,23 +197,10 @@ class GrblMachine:
 
     # -- the motion thread ---------------------------------------------------------
     def start_motion(self) -> None:
-        self._motion_stop.clear()
-        self._motion_thread = threading.Thread(
-            target=self._motion_loop, name="wire-grbl-motion", daemon=True
-        )
-        self._motion_thread.start()
+        self._ticker.start()
 
     def stop_motion(self) -> None:
-        self._motion_stop.set()
-        if self._motion_thread is not None:
-            self._motion_thread.join(5.0)
-            self._motion_thread = None
-
-    def _motion_loop(self) -> None:
-        # Completions only depend on the clock; this thread just makes them
-        # happen when nobody asks (so the rulers follow without a '?').
-        while not self._motion_stop.wait(0.002):
-            self.advance()
+        self._ticker.stop()
 
     # -- output ------------------------------------------------------------------
     def _push(self, *lines: str) -> None:
