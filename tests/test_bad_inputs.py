@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from demo_runs import completed_demo_run
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLE = ROOT / "docs" / "bad-inputs.md"
@@ -1611,19 +1612,7 @@ CASES: list[Case] = [
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """One completed demo run whose files the data cases copy and corrupt."""
-    from orthod.cli.main import main
-
-    base = tmp_path_factory.mktemp("bad-inputs-run")
-    for f in (ROOT / "configs").glob("*.yaml"):
-        shutil.copy(f, base / f.name)
-    cwd = Path.cwd()
-    os.chdir(base)
-    try:
-        assert main(["run", "campaign-demo.yaml"]) == 0
-    finally:
-        os.chdir(cwd)
-    (run,) = (base / "runs").iterdir()
-    return run
+    return completed_demo_run(tmp_path_factory.mktemp("bad-inputs-run"))
 
 
 def test_there_are_at_least_60_distinct_cases():

@@ -15,6 +15,7 @@ from pathlib import Path
 import httpx
 import pytest
 import yaml
+from demo_runs import completed_demo_run
 from serve_process import wait_until
 from test_daemon import sse
 
@@ -30,20 +31,7 @@ YAML = {"content-type": "application/yaml"}
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """One completed demo run (copied by each test that changes it)."""
-    from orthod.cli.main import main
-
-    base = tmp_path_factory.mktemp("hostile-run")
-    root = Path(__file__).resolve().parents[1]
-    for f in (root / "configs").glob("*.yaml"):
-        shutil.copy(f, base / f.name)
-    cwd = Path.cwd()
-    os.chdir(base)
-    try:
-        assert main(["run", "campaign-demo.yaml"]) == 0
-    finally:
-        os.chdir(cwd)
-    (run,) = (base / "runs").iterdir()
-    return run
+    return completed_demo_run(tmp_path_factory.mktemp("hostile-run"))
 
 
 # -- bounded reads -----------------------------------------------------------------
