@@ -500,7 +500,26 @@ def load_analysis(path: str | Path) -> AnalysisConfig:
 def load_bench(path: str | Path) -> BenchConfig:
     p = Path(path)
     data, lines = read_yaml(p)
-    return validate_file(BenchConfig, data, p, lines)
+    return anchor_device_files(validate_file(BenchConfig, data, p, lines), p.parent)
+
+
+def anchor_device_files(bench: BenchConfig, base: Path) -> BenchConfig:
+    """Resolve the device sections' relative file settings (e.g. the Klipper
+    stage's ``api_key_file``) against ``base``, the directory of the file that
+    states them, as every other path in a bench or campaign file is (SPEC §5):
+    a bench file then means the same whichever directory orthod runs from.
+
+    A driver's settings declare a file by typing the field ``Path``; the
+    sections are changed in place and ``bench`` is returned.
+    """
+    for section in (bench.sensors, bench.encoders, bench.stage):
+        if section is None:
+            continue
+        for name in type(section).model_fields:
+            value = getattr(section, name)
+            if isinstance(value, Path) and not value.is_absolute():
+                setattr(section, name, base / value)
+    return bench
 
 
 class LoadedCampaign(BaseModel):
@@ -521,7 +540,7 @@ def load_campaign(path: str | Path) -> LoadedCampaign:
     campaign = validate_file(CampaignConfig, data, p, lines)
     bench_path: Path | None = None
     if isinstance(campaign.bench, BenchConfig):
-        bench = campaign.bench
+        bench = anchor_device_files(campaign.bench, p.parent)
     elif isinstance(campaign.bench, str):
         try:
             bench_path = (p.parent / campaign.bench).resolve()
