@@ -25,7 +25,7 @@ from orthod.estimate.analysis import TrajectorySamples, analyze
 from orthod.estimate.lines import MIN_POINTS
 from orthod.estimate.results import RESULTS_SCHEMA, CompensationApplied, Results
 from orthod.settings_files import validate_section
-from orthod.store import RowCheck, Sample, campaign_text, read_samples, to_trajectories
+from orthod.store import campaign_text, read_samples, to_trajectories
 
 CAMPAIGN_FILE = "campaign.yaml"
 APPLIED_FILE = "compensation_applied.json"
@@ -91,8 +91,8 @@ def analyze_run_dir(run_dir: Path, analysis: AnalysisConfig | None = None) -> Re
         analysis = _section(AnalysisConfig, "analysis", data, lines, path)
     bench = _section(BenchConfig, "bench", data, lines, path)
     resolution = bench.sensor_resolution_mm() if bench is not None else 0.0
-    # a reading outside the sensor's range goes to the estimator's gross-error
-    # rule (a rejected point); readings_in_range is there for callers that refuse
+    # a reading outside the sensor's range (a hand edit, a unit mix-up) is left to
+    # the estimator's gross-error rule: it becomes a rejected point, reported as such
     order = campaign_order(data)
     trajs = to_trajectories(read_samples(run_dir / "samples.csv"), order)
     results = analyze_partial(trajs, analysis, resolution)
@@ -100,27 +100,6 @@ def analyze_run_dir(run_dir: Path, analysis: AnalysisConfig | None = None) -> Re
     if applied is not None:
         results.compensation_applied = CompensationApplied.model_validate(applied)
     return results
-
-
-def readings_in_range(bench: BenchConfig) -> RowCheck:
-    """A row check refusing readings no sensor of ``bench`` can give (a gross error
-    of a hand edit, a unit mix-up): the estimator is never given them."""
-    ranges = bench.sensor_reading_ranges_mm()
-
-    def check(sample: Sample) -> str | None:
-        for sensor, column, value in zip("abc", "uvw", sample.s, strict=True):
-            if column not in ranges:
-                continue
-            lo, hi = ranges[column]
-            if not lo <= value <= hi:
-                return (
-                    f"{column}_mm = {value:.6g} mm is outside what sensor {sensor} can read "
-                    f"({lo:.4g} to {hi:.4g} mm, the bench in {CAMPAIGN_FILE}): correct or "
-                    "delete the row"
-                )
-        return None
-
-    return check
 
 
 def campaign_order(data: dict[str, Any]) -> list[str] | None:
