@@ -4,6 +4,11 @@ Built from the resolved campaign (as stored in the run's campaign.yaml, its
 bench inlined), the files it came from and the run's start and end, so that
 the report can rebuild it for a run that has no results.json. Nothing here
 touches a device.
+
+:func:`traceability` writes the record as a mapping (results.json keeps the
+campaign's own order of its ``meta`` keys); readers take it as
+:class:`RunMeta` (:func:`parse_meta`), every field optional, since a file
+written by an older orthod may lack what was added since.
 """
 
 from __future__ import annotations
@@ -13,7 +18,130 @@ import json
 from pathlib import Path
 from typing import Any
 
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
 from orthod import __version__
+
+#: a number as written: an int stays an int (``20 °C``, not ``20.0 °C``)
+Number = int | float
+
+
+class _MetaRecord(BaseModel):
+    """Base of the meta records: attributes by their JSON key; keys not named
+    here are kept (a newer orthod's file read by an older one)."""
+
+    model_config = ConfigDict(extra="allow")
+
+
+class FileRef(_MetaRecord):
+    """A settings file: its document's name, the file's name and SHA-256 (hex)."""
+
+    name: str | None = None
+    file: str | None = None
+    sha256: str | None = None
+
+
+class BenchRef(FileRef):
+    """The bench file, and the SHA-256 of the bench settings as the run used them."""
+
+    settings_sha256: str | None = None
+
+
+class SensorChannel(_MetaRecord):
+    """One sensor's analog channel: its effective scale and identity."""
+
+    channel: int | None = None
+    model: str | None = None
+    mm_per_volt: float | None = None
+    offset_mm: float | None = None
+    sign: int | None = None
+    make: str | None = None
+    serial: str | None = None
+    certificate: str | None = None
+    calibrated_on: str | None = None
+
+
+class DeviceSensors(_MetaRecord):
+    """The sensors: a simulated bench's model and noise (mm per read), or a
+    hardware bench's driver, port, device and channels."""
+
+    model: str | None = None
+    noise_sd_mm: float | None = None
+    driver: str | None = None
+    port: str | None = None
+    device_id: int | str | None = None
+    channels: dict[str, SensorChannel] = Field(default_factory=dict)
+    module: dict[str, str] | None = None
+
+
+class DeviceEncoders(_MetaRecord):
+    """The encoders: a simulated bench's resolution (mm), or driver, port and axes."""
+
+    resolution_mm: float | None = None
+    driver: str | None = None
+    port: str | None = None
+    device_id: int | str | None = None
+    counts_per_mm: Number | None = None
+    axes: dict[str, dict[str, str]] = Field(default_factory=dict)
+
+
+class DeviceStage(_MetaRecord):
+    driver: str | None = None
+    port: str | None = None
+    make: str | None = None
+    model: str | None = None
+    serial: str | None = None
+
+
+class Devices(_MetaRecord):
+    """:func:`devices_record`: ``kind`` simulated (with its seed) or hardware."""
+
+    kind: str | None = None
+    seed: int | None = None
+    sensors: DeviceSensors | None = None
+    encoders: DeviceEncoders | None = None
+    stage: DeviceStage | None = None
+    identity: dict[str, Any] | None = None
+
+
+class Conditions(_MetaRecord):
+    """The campaign's ``meta`` (orthod.config.CampaignMeta): who, where, what conditions."""
+
+    operator: str | None = None
+    stage: str | None = None
+    artifact: str | None = None
+    location: str | None = None
+    temperature_c: Number | None = None
+    humidity_pct: Number | None = None
+    notes: str | None = None
+    labels: dict[str, str] = Field(default_factory=dict)
+
+
+class RunTimes(_MetaRecord):
+    started_utc: str | None = None  # ISO 8601, UTC
+    ended_utc: str | None = None
+
+
+class RunMeta(_MetaRecord):
+    """results.json ``meta`` as read (see :func:`traceability`)."""
+
+    orthod_version: str | None = None
+    campaign: FileRef = Field(default_factory=FileRef)
+    bench: BenchRef = Field(default_factory=BenchRef)
+    devices: Devices = Field(default_factory=Devices)
+    conditions: Conditions = Field(default_factory=Conditions)
+    run: RunTimes = Field(default_factory=RunTimes)
+
+
+def parse_meta(data: dict[str, Any], source: str = "meta") -> RunMeta:
+    """A ``meta`` mapping as :class:`RunMeta`; ValueError naming ``source`` and the
+    first field of the wrong type."""
+    try:
+        return RunMeta.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = ".".join(str(p) for p in err["loc"])
+        raise ValueError(f"{source}: {loc}: {err['msg']}") from None
 
 
 def sha256_file(path: Path | None) -> str | None:
