@@ -18,6 +18,7 @@ import pytest
 import yaml
 
 from orthod.cli.main import main
+from orthod.estimate.results import LineRecord
 from orthod.report import build_report, line_residuals, run_status, trajectory_groups
 from orthod.store import read_samples, to_trajectories
 
@@ -193,7 +194,9 @@ def test_residuals_are_recomputed_when_results_lack_them(demo_run: Path) -> None
     for ln in stripped["lines"].values():
         del ln["residuals"], ln["straightness_mm"]
     for name, ln in results["lines"].items():
-        mine = line_residuals(trajs[name], stripped["lines"][name], factors)
+        mine = line_residuals(
+            trajs[name], LineRecord.model_validate(stripped["lines"][name]), factors
+        )
         assert np.allclose(mine.sigma_mm, ln["residuals"]["sigma_mm"], atol=1e-12)
         d_eta = (mine.eta_deg - np.array(ln["residuals"]["eta_deg"]) + 180) % 360 - 180
         assert np.abs(d_eta).max() < 1e-6

@@ -14,14 +14,21 @@ the line — the axis its deviations are read along.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 from orthod.estimate.angles import pair_name
-from orthod.estimate.results import Results
+from orthod.estimate.results import (
+    AngleRecord,
+    LineRecord,
+    Results,
+    Straightness,
+    StraightnessU,
+)
 from orthod.report.decision import decision_html, looks_html
 from orthod.report.markup import e, fmt, table, verdict_cell
 from orthod.report.run import RunData, plane_axis, trajectory_groups
-from orthod.report.traceability_section import run_meta, traceability_html
+from orthod.report.traceability_section import traceability_html
 from orthod.report.uncertainty_sections import budget_html, calibration_html
 
 # budget_html and calibration_html (the details' sections) stay importable from here
@@ -31,7 +38,6 @@ __all__ = [
     "certificate_html",
     "headline_html",
     "plane_labels",
-    "run_meta",
     "squareness_html",
     "straightness_html",
     "traceability_html",
@@ -49,32 +55,37 @@ _VERDICT_TEXT = {
 }
 
 
-def plane_labels(line_name: str, line: dict) -> dict[str, str]:
+def plane_labels(line_name: str, straightness: Straightness | None) -> dict[str, str]:
     """``{"e1": "x–V", "e2": "x–W"}``: each straightness plane by the axes it contains."""
-    planes = (line.get("straightness_mm") or {}).get("planes") or {}
+    planes = (straightness.planes if straightness is not None else None) or {}
     out = {}
     for label in ("e1", "e2"):
-        d = (planes.get(label) or {}).get("deviation_direction")
-        out[label] = f"{line_name}–{plane_axis(d)}" if d is not None else f"{line_name} ({label})"
+        plane = planes.get(label)
+        out[label] = (
+            f"{line_name}–{plane_axis(plane.deviation_direction)}"
+            if plane is not None
+            else f"{line_name} ({label})"
+        )
     return out
 
 
-def worst_pair(results: dict[str, Any], names: list[str] | None = None) -> tuple[str, dict] | None:
-    """The pair with the largest |deviation| (its record), or None without angles.
+def worst_pair(
+    results: Results, names: list[str] | None = None
+) -> tuple[str, AngleRecord, float] | None:
+    """The pair with the largest |deviation| (its record and deviation, deg), or None
+    without a deviation.
 
     With trajectory groups (the paper's Table 4) only each group's own pairs
     count: a pair across groups measures no angle the campaign set out to.
     """
-    angles = results.get("angles") or {}
+    angles = results.angles
     keys = _group_pairs(angles, names or []) or list(angles)
-    best = None
+    best: tuple[str, AngleRecord, float] | None = None
     for pair in keys:
         a = angles[pair]
-        dev = a.get("deviation_deg")
-        if isinstance(dev, int | float) and (
-            best is None or abs(dev) > abs(best[1]["deviation_deg"])
-        ):
-            best = (pair, a)
+        dev = a.deviation_deg
+        if dev is not None and (best is None or abs(dev) > abs(best[2])):
+            best = (pair, a, dev)
     return best
 
 
@@ -85,7 +96,7 @@ def _bench(campaign: dict[str, Any]) -> dict[str, Any]:
 
 def stage_name(run: RunData) -> str:
     """The stage under test as the report names it: campaign meta, else bench, else campaign."""
-    meta = run.campaign.get("meta") or {}
+    meta = run.campaign.get("meta") or {}  # campaign.yaml, as the run stored it
     bench = _bench(run.campaign)
     return str(meta.get("stage") or bench.get("name") or run.campaign.get("name") or "stage")
 
@@ -93,49 +104,58 @@ def stage_name(run: RunData) -> str:
 def headline_html(run: RunData, partial: list[str] | None) -> str:
     """The first heading: the stage, the date, orthogonal or not, the worst pair with its U."""
     results = run.results
-    started = run.status.started or (run_meta(run).get("run") or {}).get("started_utc")
+    started = run.status.started or run.meta.run.started_utc
     date = str(started)[:10] if started else "date unknown"
     stage = stage_name(run)
     if run.campaign.get("name"):
         stage = f"{stage} ({run.campaign['name']})"  # the stage, then the campaign measured
-    if results is None or not results.get("angles"):
+    if results is None or not results.angles:
         status = run.status.status
         return (
             f'<h1 id="headline">{e(stage)}: no result — run {e(status)}, '
             f"{e(run.status.acquired)} points acquired — {e(date)}</h1>"
         )
-    overall = results.get("verdict") or (
-        "orthogonal" if results.get("orthogonal") else "non-orthogonal"
-    )
+    overall = overall_verdict(results)
     worst = worst_pair(results, run.names)
     if worst is None:
         return (
             f'<h1 id="headline">{e(stage)}: {e(overall)} — no deviation computed — {e(date)}</h1>'
         )
-    pair, a = worst
-    k = a.get("k", 2)
+    pair, a, dev = worst
+    k = a.k if a.k is not None else 2
     text = (
         f'{e(stage)}: <span class="verdict {e(overall)}">{e(_VERDICT_TEXT.get(overall, overall))}'
-        f"</span> — worst pair {e(pair)}: {fmt(a.get('deviation_deg'), '+.4f')}° ± "
-        f"{fmt(a.get('U_deg'), '.4f')}° (k = {e(k)}; {fmt(a.get('deviation_um_per_m', _um_per_m(a)), '+.0f')}"
-        f" ± {fmt(a.get('U_um_per_m', _U_um_per_m(a)), '.0f')} µm/m) — {e(date)}"
+        f"</span> — worst pair {e(pair)}: {fmt(dev, '+.4f')}° ± "
+        f"{fmt(a.U_deg, '.4f')}° (k = {e(k)}; {fmt(_um_per_m(a), '+.0f')}"
+        f" ± {fmt(_U_um_per_m(a), '.0f')} µm/m) — {e(date)}"
     )
     if partial is not None:
         text += f' — <span class="partial">partial: lines {e(", ".join(partial))} only</span>'
     return f'<h1 id="headline" data-verdict="{e(overall)}" data-worst="{e(pair)}">{text}</h1>'
 
 
-def _um_per_m(a: dict) -> float | None:
-    dev = a.get("deviation_deg")
-    return math.tan(math.radians(dev)) * 1e6 if isinstance(dev, int | float) else None
+def overall_verdict(results: Results) -> str:
+    """The stage's verdict; from ``orthogonal`` for a file older than ``verdict``."""
+    if results.verdict:
+        return results.verdict
+    return "orthogonal" if results.orthogonal else "non-orthogonal"
 
 
-def _U_um_per_m(a: dict) -> float | None:
-    u = a.get("U_deg")
-    return math.radians(u) * 1e6 if isinstance(u, int | float) else None
+def _um_per_m(a: AngleRecord) -> float | None:
+    """The squareness in µm/m as results.json gives it, else from the deviation."""
+    if a.deviation_um_per_m is not None:
+        return a.deviation_um_per_m
+    dev = a.deviation_deg
+    return math.tan(math.radians(dev)) * 1e6 if dev is not None else None
 
 
-def _group_pairs(angles: dict[str, Any], names: list[str]) -> list[str]:
+def _U_um_per_m(a: AngleRecord) -> float | None:
+    if a.U_um_per_m is not None:
+        return a.U_um_per_m
+    return math.radians(a.U_deg) * 1e6 if a.U_deg is not None else None
+
+
+def _group_pairs(angles: Mapping[str, AngleRecord], names: list[str]) -> list[str]:
     """Each trajectory group's own pairs (empty without groups)."""
     return [
         p
@@ -146,9 +166,9 @@ def _group_pairs(angles: dict[str, Any], names: list[str]) -> list[str]:
     ]
 
 
-def _certificate_pairs(results: dict, names: list[str]) -> tuple[list[str], str]:
+def _certificate_pairs(results: Results, names: list[str]) -> tuple[list[str], str]:
     """The pairs the certificate page lists, and a note when some are left to the details."""
-    angles = results.get("angles") or {}
+    angles = results.angles
     keys = list(angles)
     note = ""
     own = _group_pairs(angles, names)
@@ -157,7 +177,7 @@ def _certificate_pairs(results: dict, names: list[str]) -> tuple[list[str], str]
         keys = own
     if len(keys) > MAX_CERT_PAIRS:
         n = len(keys)
-        keys = sorted(keys, key=lambda p: -abs(angles[p].get("deviation_deg") or 0.0))
+        keys = sorted(keys, key=lambda p: -abs(angles[p].deviation_deg or 0.0))
         keys = keys[:MAX_CERT_PAIRS]
         note = (
             f"the {MAX_CERT_PAIRS} largest deviations of {n}"
@@ -167,9 +187,9 @@ def _certificate_pairs(results: dict, names: list[str]) -> tuple[list[str], str]
     return keys, note
 
 
-def squareness_html(results: dict, names: list[str]) -> str:
+def squareness_html(results: Results, names: list[str]) -> str:
     """The squareness table: each listed pair's angle, deviation in four units, U, verdict."""
-    angles = results.get("angles") or {}
+    angles = results.angles
     keys, note = _certificate_pairs(results, names)
     head = [
         "pair",
@@ -188,20 +208,20 @@ def squareness_html(results: dict, names: list[str]) -> str:
         rows.append(
             [
                 e(pair),
-                fmt(a.get("angle_deg"), ".4f"),
-                fmt(a.get("deviation_deg"), "+.4f"),
-                fmt(a.get("deviation_um_per_m", _um_per_m(a)), "+.0f"),
-                fmt(a.get("deviation_urad"), "+.0f"),
-                fmt(a.get("deviation_arcsec"), "+.1f"),
-                fmt(a.get("U_deg"), ".4f"),
-                fmt(a.get("U_um_per_m", _U_um_per_m(a)), ".0f"),
-                verdict_cell(a.get("verdict")),
+                fmt(a.angle_deg, ".4f"),
+                fmt(a.deviation_deg, "+.4f"),
+                fmt(_um_per_m(a), "+.0f"),
+                fmt(a.deviation_urad, "+.0f"),
+                fmt(a.deviation_arcsec, "+.1f"),
+                fmt(a.U_deg, ".4f"),
+                fmt(_U_um_per_m(a), ".0f"),
+                verdict_cell(a.verdict),
             ]
         )
         attrs.append(f'data-pair="{e(pair)}"')
-    k = next((a.get("k") for a in angles.values()), 2)
-    thr = results.get("threshold_deg")
-    thr_um = math.radians(thr) * 1e6 if isinstance(thr, int | float) else None
+    k = next((a.k for a in angles.values()), 2)
+    thr = results.threshold_deg
+    thr_um = math.radians(thr) * 1e6 if thr is not None else None
     return (
         table(head, rows, "certificate", attrs)
         + f'<p class="small">Deviation = included angle − 90°, <b>positive means obtuse</b>; '
@@ -213,22 +233,21 @@ def squareness_html(results: dict, names: list[str]) -> str:
     )
 
 
-def straightness_rows(results: dict) -> list[tuple[str, dict, dict | None]]:
+def straightness_rows(results: Results) -> list[tuple[str, LineRecord, StraightnessU | None]]:
     """(name, line record, its ``straightness_u`` or None) of each line in results.json."""
-    return [
-        (name, ln, ln.get("straightness_u") if isinstance(ln.get("straightness_u"), dict) else None)
-        for name, ln in (results.get("lines") or {}).items()
-    ]
+    return [(name, ln, ln.straightness_u) for name, ln in results.lines.items()]
 
 
-def straightness_html(results: dict) -> str:
+def _lsq_mm(ln: LineRecord) -> float | None:
+    return ln.straightness_mm.lsq if ln.straightness_mm is not None else None
+
+
+def straightness_html(results: Results) -> str:
     """Each line's straightness in µm with U, the noise floor, and whether noise dominates."""
     lines = straightness_rows(results)
     note = ""
     if len(lines) > MAX_CERT_LINES:
-        lines = sorted(
-            lines, key=lambda r: -((r[1].get("straightness_mm") or {}).get("lsq") or 0.0)
-        )[:MAX_CERT_LINES]
+        lines = sorted(lines, key=lambda r: -(_lsq_mm(r[1]) or 0.0))[:MAX_CERT_LINES]
         note = f'<p class="small">The {MAX_CERT_LINES} largest; every line in the details.</p>'
     head = [
         "line",
@@ -241,10 +260,10 @@ def straightness_html(results: dict) -> str:
     rows, attrs = [], []
     any_limited = False
     for name, ln, su in lines:
-        st = ln.get("straightness_mm") or {}
+        st = ln.straightness_mm
         if su is None:
             result = "no uncertainty in results.json"
-        elif su.get("noise_limited"):
+        elif su.noise_limited:
             any_limited = True
             result = '<span class="warn">noise-limited</span>'
         else:
@@ -252,15 +271,15 @@ def straightness_html(results: dict) -> str:
         rows.append(
             [
                 e(name),
-                fmt(st.get("lsq"), ".1f", 1000),
-                fmt((su or {}).get("U_lsq_mm"), ".1f", 1000),
-                fmt((su or {}).get("noise_floor_lsq_mm"), ".1f", 1000),
-                fmt(st.get("min_zone"), ".1f", 1000),
+                fmt(_lsq_mm(ln), ".1f", 1000),
+                fmt(su.U_lsq_mm if su is not None else None, ".1f", 1000),
+                fmt(su.noise_floor_lsq_mm if su is not None else None, ".1f", 1000),
+                fmt(st.min_zone if st is not None else None, ".1f", 1000),
                 result,
             ]
         )
         attrs.append(
-            f'data-line="{e(name)}" data-noise-limited="{e(bool((su or {}).get("noise_limited")))}"'
+            f'data-line="{e(name)}" data-noise-limited="{e(su is not None and su.noise_limited)}"'
         )
     text = (
         "Straightness: the larger of the line's two planes, against its least-squares line. "
@@ -296,15 +315,13 @@ def certificate_html(run: RunData, partial: list[str] | None) -> str:
             f"from the trajectories measured to their last point ({e(', '.join(partial))}); "
             "a pair with an incomplete line has no angle.</p>"
         )
-    if results is not None and results.get("angles"):
+    if results is not None and results.angles:
         parts.append("<h2>Squareness</h2>" + squareness_html(results, run.names))
-        typed = Results.model_validate(results)
         if partial is None:
-            meta_bench = (typed.meta or {}).get("bench") or {}
-            parts.append(
-                decision_html(typed, run_dir=str(run.run_dir), bench_file=meta_bench.get("file"))
-            )
-        looks = looks_html(typed, run.events)
+            # the bench file results.json records (none there: the advice says BENCH.yaml)
+            bench_file = run.meta.bench.file if results.meta is not None else None
+            parts.append(decision_html(results, run_dir=str(run.run_dir), bench_file=bench_file))
+        looks = looks_html(results, run.events)
         if looks:
             parts.append("<h2>Looks</h2>" + looks)
         parts.append("<h2>Straightness</h2>" + straightness_html(results))

@@ -14,11 +14,12 @@ import io
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from orthod.estimate.analysis import TrajectorySamples
+from orthod.estimate.results import Straightness, StraightnessU
 from orthod.report.run import (
     LineResiduals,
     RunData,
@@ -26,6 +27,9 @@ from orthod.report.run import (
     straightness_record,
     trajectory_groups,
 )
+
+if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with the report
+    from matplotlib.figure import Figure
 
 FIGURE_PREFIX = "fig-"
 FIGURE_KINDS = ("points-3d", "polar", "straightness")
@@ -47,7 +51,7 @@ def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", name) or "_"
 
 
-def _new_figure(w_in: float, h_in: float) -> Any:
+def _new_figure(w_in: float, h_in: float) -> Figure:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -56,7 +60,7 @@ def _new_figure(w_in: float, h_in: float) -> Any:
     return fig
 
 
-def _png(fig: Any) -> bytes:
+def _png(fig: Figure) -> bytes:
     """The figure as a 64-colour palette PNG.
 
     A quarter of the size of matplotlib's RGBA PNG (a Table 4 report of 42
@@ -65,8 +69,10 @@ def _png(fig: Any) -> bytes:
     """
     from PIL import Image
 
-    fig.canvas.draw()
-    rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
+    raw = io.BytesIO()
+    fig.savefig(raw, format="rgba", dpi=_DPI)  # the Agg canvas's pixels, row by row
+    w, h = fig.canvas.get_width_height()
+    rgb = np.frombuffer(raw.getvalue(), dtype=np.uint8).reshape(h, w, 4)[..., :3]
     img = Image.fromarray(np.ascontiguousarray(rgb)).quantize(
         colors=64, method=Image.Quantize.FASTOCTREE
     )
@@ -117,7 +123,10 @@ def figure_points_3d(
 def figure_polar(r: LineResiduals) -> bytes:
     """σ (µm, radius) against η (deg, angle) of every point of one line (paper Fig. 9)."""
     fig = _new_figure(4.4, 4.2)
+    from matplotlib.projections.polar import PolarAxes
+
     ax = fig.add_subplot(projection="polar")
+    assert isinstance(ax, PolarAxes)
     th = np.radians(r.eta_deg)
     s_um = r.sigma_mm * 1000.0
     ax.scatter(th[r.used], s_um[r.used], s=14, color=_COLOURS[0], label="used")
@@ -132,17 +141,17 @@ def figure_polar(r: LineResiduals) -> bytes:
 
 
 def figure_straightness(
-    r: LineResiduals, record: dict[str, Any], noise: dict[str, Any] | None = None
+    r: LineResiduals, record: Straightness | None, noise: StraightnessU | None = None
 ) -> bytes:
     """Deviation from the fitted line (µm) along it (mm) in both orthogonal planes.
 
     ``noise`` (results.json's ``straightness_u``): each plane's noise floor is
     drawn as a grey band of that width about the line — what noise alone spans.
     """
-    noise_planes = (noise or {}).get("planes") or {}
+    noise_planes = (noise.planes if noise is not None else None) or {}
     fig = _new_figure(6.0, 4.6)
     order = np.argsort(r.along_mm)
-    planes = record.get("planes") or {}
+    planes = (record.planes if record is not None else None) or {}
     for k, (label, y, e) in enumerate((("e1", r.y1_mm, r.e1), ("e2", r.y2_mm, r.e2))):
         ax = fig.add_subplot(2, 1, k + 1)
         y_um = y * 1000.0
@@ -154,17 +163,16 @@ def figure_straightness(
         if r.used.any():
             for v in (y_um[r.used].max(), y_um[r.used].min()):
                 ax.axhline(float(v), color=_COLOURS[k], linestyle="--", linewidth=0.7)
-        floor = (noise_planes.get(label) or {}).get("noise_floor_lsq_mm")
-        if isinstance(floor, int | float) and floor > 0:
+        noise_plane = noise_planes.get(label)
+        floor = noise_plane.noise_floor_lsq_mm if noise_plane is not None else None
+        if floor is not None and floor > 0:
             ax.axhspan(-floor * 500.0, floor * 500.0, color="0.85", zorder=0, linewidth=0)
-        p = planes.get(label) or {}
+        p = planes.get(label)
         axis = plane_axis(e)
         txt = f"plane {r.name}–{axis} (deviation along {axis})"
-        if p.get("lsq") is not None:
-            txt += f": LSQ {p['lsq'] * 1000:.2f} µm"
-        if p.get("min_zone") is not None:
-            txt += f", min zone {p['min_zone'] * 1000:.2f} µm"
-        if isinstance(floor, int | float):
+        if p is not None:
+            txt += f": LSQ {p.lsq * 1000:.2f} µm, min zone {p.min_zone * 1000:.2f} µm"
+        if floor is not None:
             txt += f"; noise floor {floor * 1000:.1f} µm (grey)"
         ax.set_title(txt, fontsize=8)
         ax.set_ylabel("dev. / µm", fontsize=8)
@@ -219,7 +227,7 @@ def build_figures(run: RunData) -> list[FigureFile]:
                 t.name,
                 f"{t.name}: straightness residuals in both planes",
                 f"{FIGURE_PREFIX}straightness-{_safe(t.name)}.png",
-                figure_straightness(r, rec, run.lines[t.name].get("straightness_u")),
+                figure_straightness(r, rec, run.lines[t.name].straightness_u),
             )
         )
     return figs

@@ -8,15 +8,15 @@ from __future__ import annotations
 
 import html
 import math
-from typing import Any
+from collections.abc import Iterable
 
 
-def e(v: Any) -> str:
+def e(v: object) -> str:
     """Escaped text of any value."""
     return html.escape(str(v), quote=True)
 
 
-def fmt(v: Any, spec: str, scale: float = 1.0) -> str:
+def fmt(v: float | None, spec: str, scale: float = 1.0) -> str:
     """A number rounded for reading (``spec`` as for format); "—" when there is none."""
     if v is None or not isinstance(v, int | float) or not math.isfinite(float(v)):
         return "—"
@@ -37,12 +37,12 @@ def table(
     return f"<table{c}>{thead}<tbody>{''.join(body)}</tbody></table>"
 
 
-def verdict_cell(v: Any) -> str:
+def verdict_cell(v: str | None) -> str:
     cls = {"orthogonal": "ok", "non-orthogonal": "bad", "undecided": "warn"}.get(str(v), "")
     return f'<span class="{cls}">{e(v)}</span>'
 
 
-def matrix(m: Any) -> str:
+def matrix(m: Iterable[Iterable[float]]) -> str:
     rows = "".join(
         "<tr>" + "".join(f"<td>{fmt(x, '+.9f')}</td>" for x in row) + "</tr>" for row in m
     )

@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import base64
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from pydantic import BaseModel
 
 from orthod.estimate.angles import pairs
-from orthod.report.certificate import certificate_html, plane_labels
+from orthod.estimate.results import Results
+from orthod.report.certificate import certificate_html, overall_verdict, plane_labels
 from orthod.report.figures import FigureFile
 from orthod.report.markup import e
 from orthod.report.markup import fmt as _f
@@ -76,7 +79,7 @@ details>summary{display:none}details{display:block}
 """
 
 
-def _identity_html(run_dir: Path, campaign: dict, results: dict | None) -> str:
+def _identity_html(run_dir: Path, campaign: dict[str, Any], results: Results | None) -> str:
     bench = campaign.get("bench") if isinstance(campaign.get("bench"), dict) else {}
     sim = bench.get("sim") if isinstance(bench, dict) else None
     if isinstance(sim, dict):
@@ -97,7 +100,14 @@ def _identity_html(run_dir: Path, campaign: dict, results: dict | None) -> str:
     else:
         kind = "—"
     rows = [
-        ["campaign", e(campaign.get("name", (results or {}).get("run", {}).get("name", "—")))],
+        [
+            "campaign",
+            e(
+                campaign.get(
+                    "name", results.run.name if results is not None and results.run else "—"
+                )
+            ),
+        ],
         ["bench", e(bench.get("name", "—") if bench else "—")],
         ["bench kind", kind],
         ["run directory", e(run_dir.name)],
@@ -157,39 +167,39 @@ def _status_html(st: RunStatus) -> str:
     return out
 
 
-def _angle_rows(results: dict, keys: list[str], truth: dict[str, float]) -> tuple[list, list]:
+def _angle_rows(
+    results: Results, keys: list[str], truth: dict[str, float]
+) -> tuple[list[list[str]], list[str]]:
     rows, attrs = [], []
     for pair in keys:
-        a = results["angles"][pair]
+        a = results.angles[pair]
         row = [
             e(pair),
-            _f(a.get("angle_deg"), ".5f"),
-            _f(a.get("deviation_deg"), "+.5f"),
-            _f(a.get("deviation_urad"), "+.1f"),
-            _f(a.get("deviation_arcsec"), "+.2f"),
-            _f(a.get("U_deg"), ".5f"),
-            e(a.get("k", "")),
-            _verdict_cell(a.get("verdict")),
+            _f(a.angle_deg, ".5f"),
+            _f(a.deviation_deg, "+.5f"),
+            _f(a.deviation_urad, "+.1f"),
+            _f(a.deviation_arcsec, "+.2f"),
+            _f(a.U_deg, ".5f"),
+            e(a.k if a.k is not None else ""),
+            _verdict_cell(a.verdict),
         ]
         if truth:
             t = truth.get(pair)
-            row += [_f(t, ".5f"), _f(None if t is None else a["angle_deg"] - t, "+.5f")]
+            row += [_f(t, ".5f"), _f(None if t is None else a.angle_deg - t, "+.5f")]
         rows.append(row)
         attrs.append(f'data-pair="{e(pair)}"')
     return rows, attrs
 
 
-def _angles_html(results: dict, names: list[str], campaign: dict) -> str:
-    angles = results.get("angles") or {}
-    thr = results.get("threshold_deg")
+def _angles_html(results: Results, names: list[str], campaign: dict[str, Any]) -> str:
+    angles = results.angles
+    thr = results.threshold_deg
     dirs = stage_directions(results, campaign)
     commanded, truth = reference_angles(results, names, campaign)
     head = ["pair", "angle / °", "dev. / °", "dev. / µrad", "dev. / ″", "U / °", "k", "verdict"]
     if truth:
         head += ["true (sim) / °", "error / °"]
-    overall = results.get("verdict") or (
-        "orthogonal" if results.get("orthogonal") else "non-orthogonal"
-    )
+    overall = overall_verdict(results)
     intro = (
         f"<p>Deviation = included angle − 90°: <b>positive means obtuse</b>. U is the expanded "
         f"uncertainty (U = k·u). Verdict against the threshold T = {e(_f(thr, 'g'))}° "
@@ -217,14 +227,14 @@ def _angles_html(results: dict, names: list[str], campaign: dict) -> str:
 
 
 def _groups_html(
-    results: dict,
+    results: Results,
     groups: dict[str, list[str]],
     names: list[str],
     commanded: dict[str, float],
     truth: dict[str, float],
 ) -> str:
     """Each group's own pairs against the angle of their commanded directions (Table 4)."""
-    angles = results["angles"]
+    angles = results.angles
     ref = truth or commanded
     ref_label = "true θ (simulation)" if truth else "true θ (commanded)"
     head = [
@@ -244,10 +254,10 @@ def _groups_html(
             a, b = members[i], members[j]
             if pair not in angles:
                 continue
-            m = angles[pair].get("angle_deg")
+            m = angles[pair].angle_deg
             t = ref.get(pair)
-            err = None if (t is None or m is None) else m - t
-            U = angles[pair].get("U_deg")
+            err = None if t is None else m - t
+            U = angles[pair].U_deg
             rel = None if err is None or not t else abs(err) / t * 100
             within = "—" if err is None or U is None else ("yes" if abs(err) <= U else "no")
             rows.append(
@@ -276,7 +286,7 @@ def _groups_html(
     )
 
 
-def _lines_html(results: dict, residuals: dict[str, LineResiduals]) -> str:
+def _lines_html(results: Results, residuals: dict[str, LineResiduals]) -> str:
     head = [
         "line",
         "points",
@@ -293,33 +303,32 @@ def _lines_html(results: dict, residuals: dict[str, LineResiduals]) -> str:
         "angle to U, V, W / °",
     ]
     rows = []
-    for name, ln in (results.get("lines") or {}).items():
+    for name, ln in results.lines.items():
         st = straightness_record(ln, residuals.get(name))
-        su = ln.get("straightness_u") if isinstance(ln.get("straightness_u"), dict) else {}
-        p = st.get("planes") or {}
-        labels = plane_labels(name, {"straightness_mm": st})
+        su = ln.straightness_u
+        p = (st.planes if st is not None else None) or {}
+        labels = plane_labels(name, st)
         per_plane = "; ".join(
-            f"{e(labels[k])}: {_f((p.get(k) or {}).get('lsq'), '.2f', 1000)} / "
-            f"{_f((p.get(k) or {}).get('min_zone'), '.2f', 1000)}"
+            f"{e(labels[k])}: {_f(p[k].lsq, '.2f', 1000)} / {_f(p[k].min_zone, '.2f', 1000)}"
             for k in ("e1", "e2")
             if k in p
         )
-        limited = su.get("noise_limited")
+        limited = su.noise_limited if su is not None else None
         rows.append(
             [
                 e(name),
-                e(ln.get("points", "")),
-                e(ln.get("used", "")),
-                e(", ".join(str(i) for i in ln.get("rejected", [])) or "none"),
-                _f(ln.get("rms_residual_mm"), ".2f", 1000),
-                _f(ln.get("travel_mm"), ".3f"),
-                _f(st.get("lsq"), ".2f", 1000),
-                _f(st.get("min_zone"), ".2f", 1000),
-                _f(su.get("U_lsq_mm"), ".2f", 1000),
-                _f(su.get("noise_floor_lsq_mm"), ".2f", 1000),
+                e(ln.points if ln.points is not None else ""),
+                e(ln.used if ln.used is not None else ""),
+                e(", ".join(str(i) for i in ln.rejected) or "none"),
+                _f(ln.rms_residual_mm, ".2f", 1000),
+                _f(ln.travel_mm, ".3f"),
+                _f(st.lsq if st is not None else None, ".2f", 1000),
+                _f(st.min_zone if st is not None else None, ".2f", 1000),
+                _f(su.U_lsq_mm if su is not None else None, ".2f", 1000),
+                _f(su.noise_floor_lsq_mm if su is not None else None, ".2f", 1000),
                 "—" if limited is None else ("yes" if limited else "no"),
                 per_plane or "—",
-                e(", ".join(_f(c, ".3f") for c in ln.get("direction_angles_deg") or [])),
+                e(", ".join(_f(c, ".3f") for c in ln.direction_angles_deg or [])),
             ]
         )
     return (
@@ -332,12 +341,13 @@ def _lines_html(results: dict, residuals: dict[str, LineResiduals]) -> str:
     )
 
 
-def _compensation_html(results: dict) -> str:
-    comp = results.get("compensation") or {}
-    if comp.get("matrix") is None or comp.get("axes") is None:
-        return f"<p>No compensation: {e(comp.get('reason', 'not computed'))}.</p>"
-    m = np.asarray(comp["axes"], dtype=float)
-    c = np.asarray(comp["matrix"], dtype=float)
+def _compensation_html(results: Results) -> str:
+    comp = results.compensation
+    if comp is None or comp.matrix is None or comp.axes is None:
+        reason = comp.reason if comp is not None and comp.reason is not None else "not computed"
+        return f"<p>No compensation: {e(reason)}.</p>"
+    m = np.asarray(comp.axes, dtype=float)
+    c = np.asarray(comp.matrix, dtype=float)
     resid = float(np.abs(m @ c - np.eye(3)).max())
     return (
         "<p>O-XGH is the orthogonal frame that shares X with the stage and contains the stage's "
@@ -349,45 +359,56 @@ def _compensation_html(results: dict) -> str:
     )
 
 
-def _method_html(results: dict) -> str:
-    m = results.get("method") or {}
-    out = m.get("outliers") or {}
-    unc = m.get("uncertainty") or {}
-    if out.get("method") == "robust":
-        rej = (
-            f"robust: drop the worst point beyond k·s = {e(out.get('k'))}·s (s the robust RMS "
-            f"distance √(median d²/ln 2)), refit, at most {e(out.get('max_fraction'))} of a line's points"
-        )
-    elif out.get("method") == "fixed":
-        rej = f"fixed threshold {e(out.get('threshold_mm'))} mm (the paper's rule), at most {e(out.get('max_fraction'))} of a line's points"
+def _settings_text(record: BaseModel) -> str:
+    """``name = value, …`` of a settings record's scalar fields, as results.json gives them."""
+    fields = record.model_dump(by_alias=True, exclude_unset=True)
+    return ", ".join(f"{k} = {v}" for k, v in fields.items() if not isinstance(v, dict))
+
+
+def _method_html(results: Results) -> str:
+    m = results.method
+    if m is None:  # a results.json older than the method block
+        rows = [
+            ["analysis", "—"],
+            ["line fit", "— (centroid + first right singular vector)"],
+            ["gross errors", "—"],
+            ["scale calibration", "—"],
+            ["uncertainty", ""],
+            ["reading resolution", e(_f(None, ".3g") + " mm")],
+        ]
     else:
-        rej = e(out.get("method", "—"))
-    rows = [
-        ["analysis", e(m.get("analysis", "—"))],
-        ["line fit", e(m.get("line_fit", "—")) + " (centroid + first right singular vector)"],
-        ["gross errors", rej],
-        [
-            "scale calibration",
-            e(m.get("scale_calibration", "—"))
-            + (f" — {e(m['scale_calibration_note'])}" if m.get("scale_calibration_note") else ""),
-        ],
-        [
-            "uncertainty",
-            e(", ".join(f"{k} = {v}" for k, v in unc.items() if not isinstance(v, dict))),
-        ],
-        ["reading resolution", e(_f(m.get("resolution_mm"), ".3g") + " mm")],
+        out = m.outliers
+        if out.method == "robust":
+            rej = (
+                f"robust: drop the worst point beyond k·s = {e(out.k)}·s (s the robust RMS "
+                f"distance √(median d²/ln 2)), refit, at most {e(out.max_fraction)} of a line's points"
+            )
+        elif out.method == "fixed":
+            rej = f"fixed threshold {e(out.threshold_mm)} mm (the paper's rule), at most {e(out.max_fraction)} of a line's points"
+        else:
+            rej = e(out.method)
+        note = m.scale_calibration_note
+        rows = [
+            ["analysis", e(m.analysis)],
+            ["line fit", e(m.line_fit) + " (centroid + first right singular vector)"],
+            ["gross errors", rej],
+            ["scale calibration", e(m.scale_calibration) + (f" — {e(note)}" if note else "")],
+            ["uncertainty", e(_settings_text(m.uncertainty))],
+            ["reading resolution", e(_f(m.resolution_mm, ".3g") + " mm")],
+        ]
+    sign = results.deviation_sign
+    rows += [
         [
             "angles",
             "included angle of the oriented fitted directions, atan2(|a×b|, a·b), in (0°, 180°)",
         ],
         [
             "sign",
-            e(results.get("deviation_sign", "deviation = angle − 90°; positive means obtuse")),
+            e(sign if sign is not None else "deviation = angle − 90°; positive means obtuse"),
         ],
     ]
-    tb = m.get("type_b")
-    if isinstance(tb, dict):
-        rows.append(["type-B inputs", e(", ".join(f"{k} = {v}" for k, v in tb.items()))])
+    if m is not None and m.type_b is not None:
+        rows.append(["type-B inputs", e(_settings_text(m.type_b))])
     return _table(["", ""], rows, "kv")
 
 
@@ -425,10 +446,10 @@ def render_html(run: RunData, figs: list[FigureFile]) -> str:
         )
         parts.append("<h2>Lines</h2>" + _lines_html(results, run.residuals))
         parts.append("<h2>Compensation</h2>" + _compensation_html(results))
-        if results.get("compensation_applied"):
+        if results.compensation_applied is not None:
             parts.append(
                 '<h2 id="verification">Verification: before and after</h2>'
-                + verification_html(run_dir, results, _table, e, _verdict_cell)
+                + verification_html(run_dir, results)
             )
     if results is None or run.partial is not None:
         per: dict[str, int] = {}

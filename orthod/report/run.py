@@ -14,6 +14,7 @@ samples.csv and the fitted line, with the readings divided by
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -25,10 +26,18 @@ import yaml
 from orthod.errors import OrthodError, UserInputError
 from orthod.estimate.analysis import TrajectorySamples, analyze
 from orthod.estimate.angles import included_angle_deg, pairs
+from orthod.estimate.results import (
+    LineRecord,
+    Results,
+    Straightness,
+    StraightnessPlane,
+    parse_results,
+)
 from orthod.estimate.straightness import line_deviations, plane_straightness
 from orthod.safe_read import UnreadableFile, read_text
 from orthod.safe_read import exists as safe_exists
 from orthod.store import Sample, read_events, read_results, read_samples, to_trajectories
+from orthod.traceability import RunMeta, parse_meta, traceability
 
 _GROUP_RE = re.compile(r"^(?P<prefix>.+?)[-_.]?(?P<axis>[xyzXYZ])$")
 
@@ -72,35 +81,41 @@ class RunStatus:
     estimated_s: float | None = None
     counts: dict[str, int] = field(default_factory=dict)
     resumes: int = 0
-    faults: list[dict] = field(default_factory=list)
+    faults: list[dict[str, Any]] = field(default_factory=list)
 
 
 def line_residuals(
-    traj: TrajectorySamples, line: dict, scale_factors: np.ndarray | None = None
+    traj: TrajectorySamples, line: LineRecord, scale_factors: np.ndarray | None = None
 ) -> LineResiduals:
-    """Residuals of one trajectory's samples about its fitted line in results.json."""
+    """Residuals of one trajectory's samples about its fitted line in results.json.
+
+    KeyError (naming the field) when the line record has no centroid or direction.
+    """
     pts = np.asarray(traj.s, dtype=float)
     if scale_factors is not None:
         pts = pts / scale_factors
-    point = np.asarray(line["point_mm"], dtype=float)
-    planes = (line.get("straightness_mm") or {}).get("planes") or {}
-    try:
-        axes: tuple[np.ndarray, np.ndarray] | None = (
-            np.asarray(planes["e1"]["deviation_direction"], dtype=float),
-            np.asarray(planes["e2"]["deviation_direction"], dtype=float),
+    if line.point_mm is None:
+        raise KeyError("point_mm")
+    point = np.asarray(line.point_mm, dtype=float)
+    planes = line.straightness_mm.planes if line.straightness_mm is not None else None
+    axes: tuple[np.ndarray, np.ndarray] | None = None
+    if planes is not None and "e1" in planes and "e2" in planes:
+        axes = (
+            np.asarray(planes["e1"].deviation_direction, dtype=float),
+            np.asarray(planes["e2"].deviation_direction, dtype=float),
         )
-    except (KeyError, TypeError):
-        axes = None
-    dev = line_deviations(pts, point, np.asarray(line["direction"], dtype=float), axes)
+    if line.direction is None:
+        raise KeyError("direction")
+    dev = line_deviations(pts, point, np.asarray(line.direction, dtype=float), axes)
     y1, y2 = dev.y1_mm, dev.y2_mm
     sigma, eta = dev.sigma_mm, dev.eta_deg
-    res = line.get("residuals") or {}
-    if "sigma_mm" in res and "eta_deg" in res:
+    res = line.residuals
+    if res is not None:
         # the estimator's own σ, η win; matched by point index
         by_index = dict(
             zip(
-                res.get("index", traj.index.tolist()),
-                zip(res["sigma_mm"], res["eta_deg"], strict=True),
+                res.index,
+                zip(res.sigma_mm, res.eta_deg, strict=True),
                 strict=True,
             )
         )
@@ -109,7 +124,7 @@ def line_residuals(
             eta = np.array([by_index[int(i)][1] for i in traj.index], dtype=float)
             y1 = sigma * np.cos(np.radians(eta))
             y2 = sigma * np.sin(np.radians(eta))
-    rejected = {int(i) for i in line.get("rejected", [])}
+    rejected = {int(i) for i in line.rejected}
     used = np.array([int(i) not in rejected for i in traj.index], dtype=bool)
     return LineResiduals(
         name=traj.name,
@@ -128,42 +143,42 @@ def line_residuals(
     )
 
 
-def plane_axis(e_vec: Any) -> str:
+def plane_axis(e_vec: Sequence[float] | np.ndarray) -> str:
     """The measurement axis (U, V or W) a deviation direction lies along."""
     v = np.abs(np.asarray(e_vec, dtype=float))
     return "UVW"[int(np.argmax(v))]
 
 
-def straightness_record(line: dict, r: LineResiduals | None) -> dict:
-    """results.json's straightness_mm, or the same computed from the residuals."""
-    st = line.get("straightness_mm")
-    if isinstance(st, dict) and st.get("lsq") is not None:
-        return st
+def straightness_record(line: LineRecord, r: LineResiduals | None) -> Straightness | None:
+    """results.json's straightness_mm, or the same computed from the residuals
+    (None without either)."""
+    if line.straightness_mm is not None:
+        return line.straightness_mm
     if r is None or not r.used.any():
-        return {}
+        return None
     planes = {}
     for label, y, ev in (("e1", r.y1_mm, r.e1), ("e2", r.y2_mm, r.e2)):
         ps = plane_straightness(r.along_mm[r.used], y[r.used])
-        planes[label] = {
-            "lsq": ps.lsq_mm,
-            "min_zone": ps.min_zone_mm,
-            "deviation_direction": ev.tolist(),
-        }
-    return {
-        "lsq": max(p["lsq"] for p in planes.values()),
-        "min_zone": max(p["min_zone"] for p in planes.values()),
-        "planes": planes,
-    }
+        planes[label] = StraightnessPlane(
+            lsq=ps.lsq_mm, min_zone=ps.min_zone_mm, deviation_direction=ev.tolist()
+        )
+    return Straightness(
+        lsq=max(p.lsq for p in planes.values()),
+        min_zone=max(p.min_zone for p in planes.values()),
+        planes=planes,
+    )
 
 
-def parse_time(t: Any) -> datetime | None:
+def parse_time(t: object) -> datetime | None:
     try:
         return datetime.fromisoformat(str(t))
     except ValueError:
         return None
 
 
-def run_status(events: list[dict], samples_count: int, last_time_s: float | None) -> RunStatus:
+def run_status(
+    events: list[dict[str, Any]], samples_count: int, last_time_s: float | None
+) -> RunStatus:
     """Status, reason, timing and event counts of a run."""
     st = RunStatus(acquired=samples_count, bench_clock_s=last_time_s)
     for ev in events:
@@ -208,7 +223,7 @@ def trajectory_groups(names: list[str]) -> dict[str, list[str]]:
     return {k: v for k, v in groups.items() if len(v) >= 2}
 
 
-def stage_directions(results: dict | None, campaign: dict) -> dict[str, np.ndarray]:
+def stage_directions(results: Results | None, campaign: dict[str, Any]) -> dict[str, np.ndarray]:
     """Commanded unit direction of each trajectory, stage coordinates."""
     out: dict[str, np.ndarray] = {}
     axes = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
@@ -219,13 +234,13 @@ def stage_directions(results: dict | None, campaign: dict) -> dict[str, np.ndarr
             out[str(t["name"])] = v / np.linalg.norm(v)
         except (KeyError, TypeError, ValueError):
             continue
-    for name, line in ((results or {}).get("lines") or {}).items():
-        if line.get("stage_direction") is not None:
-            out[name] = np.asarray(line["stage_direction"], dtype=float)
+    for name, line in (results.lines if results is not None else {}).items():
+        if line.stage_direction is not None:
+            out[name] = np.asarray(line.stage_direction, dtype=float)
     return out
 
 
-def sim_axes(campaign: dict) -> np.ndarray | None:
+def sim_axes(campaign: dict[str, Any]) -> np.ndarray | None:
     """True stage axes (columns) of a simulated bench, for the true angles of virtual lines."""
     sim = (campaign.get("bench") or {}).get("sim") if isinstance(campaign, dict) else None
     if not isinstance(sim, dict):
@@ -241,7 +256,7 @@ def sim_axes(campaign: dict) -> np.ndarray | None:
 
 
 def reference_angles(
-    results: dict, names: list[str], campaign: dict
+    results: Results, names: list[str], campaign: dict[str, Any]
 ) -> tuple[dict[str, float], dict[str, float]]:
     """(commanded, true) included angle of each pair, deg.
 
@@ -249,7 +264,7 @@ def reference_angles(
     stage); true: the same directions through a simulated bench's true axes
     (empty on hardware).
     """
-    angles = results.get("angles") or {}
+    angles = results.angles
     dirs = stage_directions(results, campaign)
     axes = sim_axes(campaign)
     truth: dict[str, float] = {}
@@ -263,19 +278,25 @@ def reference_angles(
     return commanded, truth
 
 
-def load_json(path: Path) -> tuple[dict | None, str]:
-    """The run's results.json, or (None, why) when the run wrote none.
+def load_results(path: Path) -> tuple[Results | None, str]:
+    """The run's results.json as :class:`Results`, or (None, why) when the run wrote none.
 
     One that is there but cannot be read, is cut short or has fields of the
     wrong type is bad input (exit 2 naming the file and field): a report
-    built over it would show a run that did not happen.
+    built over it would show a run that did not happen. Read bounded and
+    checked (:func:`orthod.store.read_results`), then parsed by the model's
+    own loader (:func:`orthod.estimate.results.parse_results`), which takes
+    older files (fields added since are optional).
     """
     if not safe_exists(path):
         return None, "no results.json: the run did not complete an analysis"
-    return read_results(path), ""
+    try:
+        return parse_results(read_results(path), str(path)), ""
+    except ValueError as exc:
+        raise UserInputError(str(exc)) from None
 
 
-def load_campaign(path: Path) -> tuple[dict, str]:
+def load_campaign(path: Path) -> tuple[dict[str, Any], str]:
     if not safe_exists(path):
         return {}, "no campaign.yaml in the run directory"
     try:
@@ -290,24 +311,57 @@ class RunData:
     """Everything the report shows, read from one run directory."""
 
     run_dir: Path
-    campaign: dict
-    results: dict | None  # None: no usable results.json
+    campaign: dict[str, Any]
+    results: Results | None  # None: no usable results.json
     samples: list[Sample]
-    events: list[dict]
+    events: list[dict[str, Any]]
     trajectories: list[TrajectorySamples]
     status: RunStatus
     residuals: dict[str, LineResiduals]
     notes: list[str]
+    meta: RunMeta  # results.json's meta, or the same rebuilt (:func:`run_meta`)
     partial: list[str] | None = None  # results computed by the report from these complete lines
 
     @property
     def names(self) -> list[str]:
         """Trajectory names in campaign order (those with samples, else results' lines)."""
-        return [t.name for t in self.trajectories] or list((self.results or {}).get("lines") or {})
+        return [t.name for t in self.trajectories] or list(self.lines)
 
     @property
-    def lines(self) -> dict:
-        return (self.results or {}).get("lines") or {}
+    def lines(self) -> dict[str, LineRecord]:
+        return self.results.lines if self.results is not None else {}
+
+
+def run_meta(
+    run_dir: Path,
+    results: Results | None,
+    campaign: dict[str, Any],
+    events: list[dict[str, Any]],
+    st: RunStatus,
+) -> RunMeta:
+    """results.json's ``meta``, or the same rebuilt from campaign.yaml and events.jsonl
+    (a run analysed before it was recorded, or without results).
+
+    A results.json whose meta has a field of the wrong type is bad input, as any
+    other of its fields (:func:`load_results`).
+    """
+    if results is not None and results.meta is not None:
+        try:
+            return parse_meta(results.meta, f"{run_dir / 'results.json'}: meta")
+        except ValueError as exc:
+            raise UserInputError(str(exc)) from None
+    start = next((ev for ev in events if ev.get("event") == "start"), {})
+    rebuilt = traceability(
+        campaign,
+        campaign_file=start.get("campaign_file"),
+        bench_file=start.get("bench_file"),
+        started_utc=st.started,
+        ended_utc=st.ended,
+    )
+    try:
+        return parse_meta(rebuilt)
+    except ValueError:  # campaign.yaml's meta not as orthod writes it: shown without
+        return parse_meta({**rebuilt, "conditions": {}})
 
 
 def load_run(run_dir: Path) -> RunData:
@@ -319,10 +373,10 @@ def load_run(run_dir: Path) -> RunData:
     campaign, note = load_campaign(run_dir / "campaign.yaml")
     if note:
         notes.append(note)
-    results, note = load_json(run_dir / "results.json")
+    results, note = load_results(run_dir / "results.json")
     if note:
         notes.append(note)
-    if results is not None and not isinstance(results.get("angles"), dict):
+    if results is not None and "angles" not in results.model_fields_set:
         notes.append("results.json has no angles table")
         results = None
     try:
@@ -347,11 +401,11 @@ def load_run(run_dir: Path) -> RunData:
         results, partial, note = partial_results(campaign, samples, trajs)
         if note:
             notes.append(note)
-    lines = (results or {}).get("lines") or {}
+    lines = results.lines if results is not None else {}
     factors = None
-    cal = (results or {}).get("calibration")
-    if isinstance(cal, dict) and isinstance(cal.get("scale_factors"), dict):
-        k = cal["scale_factors"]
+    cal = results.calibration if results is not None else None
+    if cal is not None:
+        k = cal.scale_factors
         factors = np.array([k["u"], k["v"], k["w"]], dtype=float)
     residuals: dict[str, LineResiduals] = {}
     for t in trajs:
@@ -370,17 +424,18 @@ def load_run(run_dir: Path) -> RunData:
         status=st,
         residuals=residuals,
         notes=notes,
+        meta=run_meta(run_dir, results, campaign, events, st),
         partial=partial,
     )
 
 
-def _campaign_order(campaign: dict) -> list[str] | None:
+def _campaign_order(campaign: dict[str, Any]) -> list[str] | None:
     """The campaign's trajectory names in its order, when it lists every row's."""
     names = [t.get("name") for t in campaign.get("trajectories") or [] if isinstance(t, dict)]
     return [str(n) for n in names] or None
 
 
-def complete_trajectories(campaign: dict, samples: list[Sample]) -> list[str]:
+def complete_trajectories(campaign: dict[str, Any], samples: list[Sample]) -> list[str]:
     """Names of the trajectories that have every planned point (all passes)."""
     from orthod.config import trajectory_point_count
 
@@ -400,8 +455,8 @@ def complete_trajectories(campaign: dict, samples: list[Sample]) -> list[str]:
 
 
 def partial_results(
-    campaign: dict, samples: list[Sample], trajs: list[TrajectorySamples]
-) -> tuple[dict | None, list[str] | None, str]:
+    campaign: dict[str, Any], samples: list[Sample], trajs: list[TrajectorySamples]
+) -> tuple[Results | None, list[str] | None, str]:
     """A run without results.json: the analysis of its complete lines, when there are two.
 
     Returns (results, the lines used, a note); (None, None, note) when fewer
@@ -423,7 +478,7 @@ def partial_results(
             if isinstance(bench, dict)
             else 0.0
         )
-        results = analyze(use, cfg, resolution_mm=resolution).to_json()
+        results = analyze(use, cfg, resolution_mm=resolution)
     except (OrthodError, ValueError) as exc:
         return None, None, f"the complete lines could not be analysed: {exc}"
     names = [t.name for t in use]

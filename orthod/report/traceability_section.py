@@ -1,151 +1,142 @@
 """The report's traceability table: software, files with their hashes, devices, conditions.
 
-From results.json's ``meta`` (:mod:`orthod.traceability`), or, for a run
+From results.json's ``meta`` (:class:`orthod.traceability.RunMeta`), or, for a run
 analysed before it was recorded, the same rebuilt from campaign.yaml and
-events.jsonl (:func:`run_meta`).
+events.jsonl (:func:`orthod.report.run.run_meta`).
 """
 
 from __future__ import annotations
 
 from orthod.report.markup import e, fmt, table
 from orthod.report.run import RunData
-from orthod.traceability import traceability
+from orthod.traceability import Devices, FileRef
+
+#: (label, the conditions' field, unit) in the order the table lists them
+_CONDITIONS = (
+    ("stage under test", "stage", ""),
+    ("artifact", "artifact", ""),
+    ("operator", "operator", ""),
+    ("location", "location", ""),
+    ("temperature", "temperature_c", " °C"),
+    ("humidity", "humidity_pct", " %"),
+    ("notes", "notes", ""),
+)
 
 
-def run_meta(run: RunData) -> dict:
-    """results.json's ``meta``, or the same rebuilt from campaign.yaml and events.jsonl."""
-    meta = (run.results or {}).get("meta")
-    if isinstance(meta, dict):
-        return meta
-    start = next((ev for ev in run.events if ev.get("event") == "start"), {})
-    return traceability(
-        run.campaign,
-        campaign_file=start.get("campaign_file"),
-        bench_file=start.get("bench_file"),
-        started_utc=run.status.started,
-        ended_utc=run.status.ended,
-    )
-
-
-def _device_lines(dev: dict) -> list[list[str]]:
+def _device_lines(dev: Devices) -> list[list[str]]:
     rows: list[list[str]] = []
-    kind = dev.get("kind", "—")
+    kind = dev.kind if dev.kind is not None else "—"
     if kind == "simulated":
-        s = dev.get("sensors") or {}
+        s = dev.sensors
+        enc = dev.encoders
         rows.append(
             [
                 "devices",
                 e(
-                    f"simulated bench, seed {dev.get('seed')}: sensors {s.get('model')} "
-                    f"(noise {fmt(s.get('noise_sd_mm'), '.3g', 1000)} µm per read), encoders "
-                    f"{fmt((dev.get('encoders') or {}).get('resolution_mm'), '.3g', 1000)} µm"
+                    f"simulated bench, seed {dev.seed}: sensors {s.model if s else None} "
+                    f"(noise {fmt(s.noise_sd_mm if s else None, '.3g', 1000)} µm per read), "
+                    f"encoders {fmt(enc.resolution_mm if enc else None, '.3g', 1000)} µm"
                 ),
             ]
         )
         return rows
     if kind != "hardware":
         return [["devices", e(kind)]]
-    s = dev.get("sensors")
-    if s:
+    s = dev.sensors
+    if s is not None:
         parts = []
-        for name, ch in (s.get("channels") or {}).items():
+        for name, ch in s.channels.items():
             ident = ", ".join(
-                f"{k} {ch[k]}"
-                for k in ("make", "serial", "certificate", "calibrated_on")
-                if ch.get(k)
+                f"{k} {v}"
+                for k, v in (
+                    ("make", ch.make),
+                    ("serial", ch.serial),
+                    ("certificate", ch.certificate),
+                    ("calibrated_on", ch.calibrated_on),
+                )
+                if v
             )
             parts.append(
-                f"{name}: ch {ch.get('channel')} {ch.get('model') or ''} "
-                f"{fmt(ch.get('mm_per_volt'), '.6g')} mm/V, offset {fmt(ch.get('offset_mm'), '.6g')} mm, "
-                f"sign {ch.get('sign'):+d}" + (f" ({ident})" if ident else "")
+                f"{name}: ch {ch.channel} {ch.model or ''} "
+                f"{fmt(ch.mm_per_volt, '.6g')} mm/V, offset {fmt(ch.offset_mm, '.6g')} mm, "
+                f"sign {ch.sign:+d}" + (f" ({ident})" if ident else "")
             )
         rows.append(
             [
                 "sensors",
-                e(f"{s.get('driver')} on {s.get('port')}, device {s.get('device_id')}: ")
+                e(f"{s.driver} on {s.port}, device {s.device_id}: ")
                 + "<br>".join(e(p) for p in parts),
             ]
         )
-    enc = dev.get("encoders")
-    if enc:
+    enc = dev.encoders
+    if enc is not None:
         ids = "; ".join(
             f"{ax}: " + ", ".join(f"{k} {v}" for k, v in ident.items())
-            for ax, ident in (enc.get("axes") or {}).items()
+            for ax, ident in enc.axes.items()
             if ident
         )
         rows.append(
             [
                 "encoders",
                 e(
-                    f"{enc.get('driver')} on {enc.get('port')}"
-                    + (f", device {enc['device_id']}" if enc.get("device_id") else "")
-                    + (f", {enc['counts_per_mm']} counts/mm" if enc.get("counts_per_mm") else "")
+                    f"{enc.driver} on {enc.port}"
+                    + (f", device {enc.device_id}" if enc.device_id else "")
+                    + (f", {enc.counts_per_mm} counts/mm" if enc.counts_per_mm else "")
                     + (f" ({ids})" if ids else "")
                 ),
             ]
         )
-    st = dev.get("stage")
-    if st:
-        ident = ", ".join(f"{k} {st[k]}" for k in ("make", "model", "serial") if st.get(k))
+    st = dev.stage
+    if st is not None:
+        ident = ", ".join(
+            f"{k} {v}"
+            for k, v in (("make", st.make), ("model", st.model), ("serial", st.serial))
+            if v
+        )
         rows.append(
             [
                 "stage",
-                e(f"{st.get('driver')} on {st.get('port')}" + (f" ({ident})" if ident else "")),
+                e(f"{st.driver} on {st.port}" + (f" ({ident})" if ident else "")),
             ]
         )
     return rows
 
 
+def _file_cell(rec: FileRef) -> str:
+    if rec.file:
+        return e(f"{rec.name} — {rec.file}, SHA-256 ") + f"<code>{e(rec.sha256)}</code>"
+    return e(f"{rec.name} (inline or not recorded)")
+
+
 def traceability_html(run: RunData) -> str:
     """The traceability table: orthod's version, campaign and bench files, devices, conditions, run."""
-    meta = run_meta(run)
-    camp = meta.get("campaign") or {}
-    bench = meta.get("bench") or {}
-    cond = meta.get("conditions") or {}
-    runinfo = meta.get("run") or {}
-
-    def file_cell(rec: dict) -> str:
-        if rec.get("file"):
-            return (
-                e(f"{rec.get('name')} — {rec['file']}, SHA-256 ")
-                + f"<code>{e(rec.get('sha256'))}</code>"
-            )
-        return e(f"{rec.get('name')} (inline or not recorded)")
-
+    meta = run.meta
+    bench = meta.bench
+    cond = meta.conditions
     rows = [
-        ["orthod", e(meta.get("orthod_version", "—"))],
-        ["campaign", file_cell(camp)],
+        ["orthod", e(meta.orthod_version if meta.orthod_version is not None else "—")],
+        ["campaign", _file_cell(meta.campaign)],
         [
             "bench",
-            file_cell(bench)
+            _file_cell(bench)
             + (
-                f'<br><span class="small">settings SHA-256 <code>{e(bench["settings_sha256"])}</code></span>'
-                if bench.get("settings_sha256")
+                f'<br><span class="small">settings SHA-256 <code>{e(bench.settings_sha256)}</code></span>'
+                if bench.settings_sha256
                 else ""
             ),
         ],
     ]
-    rows += _device_lines(meta.get("devices") or {})
-    labels = {
-        "stage": "stage under test",
-        "artifact": "artifact",
-        "operator": "operator",
-        "location": "location",
-        "temperature_c": "temperature",
-        "humidity_pct": "humidity",
-        "notes": "notes",
-    }
-    for key, label in labels.items():
-        v = cond.get(key)
+    rows += _device_lines(meta.devices)
+    for label, key, unit in _CONDITIONS:
+        v = getattr(cond, key)
         if v is None:
             if key in ("operator", "temperature_c"):
                 rows.append([label, '<span class="small">not given (campaign meta)</span>'])
             continue
-        unit = {"temperature_c": " °C", "humidity_pct": " %"}.get(key, "")
         rows.append([label, e(f"{v}{unit}")])
-    for k, v in (cond.get("labels") or {}).items():
+    for k, v in cond.labels.items():
         rows.append([e(k), e(v)])
-    rows.append(["run started (UTC)", e(runinfo.get("started_utc") or run.status.started or "—")])
-    rows.append(["run ended (UTC)", e(runinfo.get("ended_utc") or run.status.ended or "—")])
+    rows.append(["run started (UTC)", e(meta.run.started_utc or run.status.started or "—")])
+    rows.append(["run ended (UTC)", e(meta.run.ended_utc or run.status.ended or "—")])
     rows.append(["run directory", e(run.run_dir.name)])
     return table(["", ""], rows, "kv traceability")

@@ -9,12 +9,12 @@ interval. Inputs in the units results.json gives (mm shown in µm).
 from __future__ import annotations
 
 import math
-from typing import Any
 
+from orthod.estimate.results import Results
 from orthod.report.markup import e, fmt, table
 
 
-def _fmt_input(u: Any, unit: str) -> str:
+def _fmt_input(u: float | dict[str, float] | None, unit: str) -> str:
     if isinstance(u, dict):
         if unit == "mm":
             return ", ".join(f"{e(k)} {fmt(v, '.2f', 1000)} µm" for k, v in u.items())
@@ -26,12 +26,12 @@ def _fmt_input(u: Any, unit: str) -> str:
     return fmt(u, ".3g")
 
 
-def budget_html(results: dict) -> str:
+def budget_html(results: Results) -> str:
     """One ISO/IEC Guide 98-3 budget table per pair."""
-    budget = results.get("uncertainty_budget")
-    if not isinstance(budget, dict) or not isinstance(budget.get("pairs"), dict):
+    budget = results.uncertainty_budget
+    if budget is None:
         return "<p>No uncertainty budget in results.json (analysed by an older orthod).</p>"
-    angles = results.get("angles") or {}
+    angles = results.angles
     head = [
         "component",
         "type",
@@ -44,30 +44,30 @@ def budget_html(results: dict) -> str:
         "share of u²",
     ]
     out = [
-        f"<p>{e(budget.get('method', ''))}. c<sub>i</sub> is given where the input is one "
+        f"<p>{e(budget.method)}. c<sub>i</sub> is given where the input is one "
         "number; a Type-B input the analysis file does not give is listed as not included. "
         "Its rows' quadrature sum is the angle's u.</p>"
     ]
-    pairs = list(budget["pairs"].items())
+    pairs = list(budget.pairs.items())
     tables = []
     for pair, b in pairs:
         rows = []
-        for r in b.get("components") or []:
+        for r in b.components:
             rows.append(
                 [
-                    e(r.get("name")),
-                    e(r.get("type")),
-                    e(r.get("input"))
-                    + (f'<br><span class="small">{e(r["notes"])}</span>' if r.get("notes") else ""),
-                    _fmt_input(r.get("u_input"), str(r.get("unit"))),
-                    e(r.get("distribution")),
-                    fmt(r.get("sensitivity_deg_per_unit"), ".3g"),
-                    fmt(r.get("u_deg"), ".5f"),
-                    fmt(r.get("u_deg"), ".1f", math.pi / 180 * 1e6),
-                    fmt(r.get("share"), ".2%"),
+                    e(r.name),
+                    e(r.type),
+                    e(r.input)
+                    + (f'<br><span class="small">{e(r.notes)}</span>' if r.notes else ""),
+                    _fmt_input(r.u_input, r.unit),
+                    e(r.distribution),
+                    fmt(r.sensitivity_deg_per_unit, ".3g"),
+                    fmt(r.u_deg, ".5f"),
+                    fmt(r.u_deg, ".1f", math.pi / 180 * 1e6),
+                    fmt(r.share, ".2%"),
                 ]
             )
-        k = budget.get("k", 2)
+        k = budget.k
         rows.append(
             [
                 "<b>combined standard uncertainty u</b>",
@@ -76,8 +76,8 @@ def budget_html(results: dict) -> str:
                 "",
                 "",
                 "",
-                f"<b>{fmt(b.get('u_deg'), '.5f')}</b>",
-                fmt(b.get("u_deg"), ".1f", math.pi / 180 * 1e6),
+                f"<b>{fmt(b.u_deg, '.5f')}</b>",
+                fmt(b.u_deg, ".1f", math.pi / 180 * 1e6),
                 "100 %",
             ]
         )
@@ -89,18 +89,15 @@ def budget_html(results: dict) -> str:
                 "",
                 "",
                 "",
-                f"<b>{fmt(b.get('U_deg'), '.5f')}</b>",
-                fmt(b.get("U_deg"), ".1f", math.pi / 180 * 1e6),
+                f"<b>{fmt(b.U_deg, '.5f')}</b>",
+                fmt(b.U_deg, ".1f", math.pi / 180 * 1e6),
                 "",
             ]
         )
-        reported = (angles.get(pair) or {}).get("u_deg")
+        angle = angles.get(pair)
+        reported = angle.u_deg if angle is not None else None
         extra = ""
-        if (
-            isinstance(reported, int | float)
-            and isinstance(b.get("u_deg"), int | float)
-            and abs(reported - b["u_deg"]) > 0.01 * max(reported, 1e-300)
-        ):
+        if reported is not None and abs(reported - b.u_deg) > 0.01 * max(reported, 1e-300):
             extra = (
                 f'<p class="small">The reported u of {e(pair)} ({fmt(reported, ".5f")}°) is '
                 "the Monte Carlo one; the budget is the closed form's.</p>"
@@ -119,19 +116,19 @@ def budget_html(results: dict) -> str:
     return "".join(out)
 
 
-def calibration_html(results: dict) -> str:
+def calibration_html(results: Results) -> str:
     """Scale factors with their uncertainty, and the tilt each implies, as an interval."""
-    cal = results.get("calibration")
-    note = (results.get("method") or {}).get("scale_calibration_note")
-    if not isinstance(cal, dict) or not cal.get("scale_factors"):
+    cal = results.calibration
+    note = results.method.scale_calibration_note if results.method is not None else None
+    if cal is None or not cal.scale_factors:
         return f"<p>No scale calibration was applied{': ' + e(note) if note else ''}.</p>"
-    k = cal["scale_factors"]
-    u = cal.get("scale_factor_u") or {}
-    big = cal.get("scale_factor_U") or {}
-    intervals = cal.get("tilt_interval_deg") or {}
-    bounds = cal.get("tilt_upper_bound_deg") or {}
-    below = set(cal.get("below_one") or [])
-    kk = cal.get("k", 2)
+    k = cal.scale_factors
+    u = cal.scale_factor_u or {}
+    big = cal.scale_factor_U or {}
+    intervals = cal.tilt_interval_deg or {}
+    bounds = cal.tilt_upper_bound_deg or {}
+    below = set(cal.below_one or [])
+    kk = cal.k if cal.k is not None else 2
     rows, attrs = [], []
     for ax in ("u", "v", "w"):
         if ax in intervals:
@@ -156,7 +153,7 @@ def calibration_html(results: dict) -> str:
         )
         attrs.append(f'data-sensor="{e(ax)}"')
     return (
-        f"<p>Encoder-referenced scale calibration ({e(cal.get('source', ''))}): each reading "
+        f"<p>Encoder-referenced scale calibration ({e(cal.source if cal.source is not None else '')}): each reading "
         "was divided by its sensor's factor k before the lines were fitted. A beam tilted "
         "from its face's normal reads k = 1/cos(tilt) ≥ 1; the tilt is given as the interval "
         f"k ± U maps to (U = k·u, k = {e(kk)}), and only where that interval excludes 0°.</p>"

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+
+from orthod.estimate.results import AngleRecord, Results, parse_results
+from orthod.report.markup import e, fmt, table, verdict_cell
 
 
-def _load_before(run_dir: Path, run_id: str) -> tuple[dict | None, str]:
+def _load_before(run_dir: Path, run_id: str) -> tuple[Results | None, str]:
     path = run_dir.parent / run_id / "results.json"
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
@@ -21,28 +23,40 @@ def _load_before(run_dir: Path, run_id: str) -> tuple[dict | None, str]:
         return None, f"the earlier run {run_id} is not beside this one ({path} not readable)"
     if not isinstance(doc, dict) or not isinstance(doc.get("angles"), dict):
         return None, f"{path} has no angles table"
-    return doc, ""
+    try:
+        return parse_results(doc, str(path)), ""
+    except ValueError as exc:  # angles there, but not a results document
+        return None, str(exc)
 
 
-def verification_html(run_dir: Path, results: dict, table: Any, e: Any, verdict: Any) -> str:
-    """HTML of the section; ``table``, ``e`` and ``verdict`` are the report's own
-    helpers (rows of escaped cells, escaping, a verdict cell)."""
-    applied = results.get("compensation_applied")
-    if not isinstance(applied, dict):
+def _cell(a: AngleRecord | None) -> list[str]:
+    """An angle ± U and its verdict, or dashes where the run has no such pair."""
+    if a is None:
+        return ["—", "—"]
+    return [
+        e(f"{fmt(a.angle_deg, '.5f')} ± {fmt(a.U_deg, '.5f')}"),
+        verdict_cell(a.verdict if a.verdict is not None else "—"),
+    ]
+
+
+def verification_html(run_dir: Path, results: Results) -> str:
+    """HTML of the section ("" when ``results`` is not of a verification run)."""
+    applied = results.compensation_applied
+    if applied is None:
         return ""
-    run_id = str(applied.get("run") or "")
-    firmware = applied.get("firmware")
-    if isinstance(firmware, dict):
+    run_id = applied.run or ""
+    firmware = applied.firmware
+    before: Results | None
+    if firmware is not None:
         # through the controller's own skew correction (docs/reference.md §12)
         if run_id:
             before, note = _load_before(Path(run_dir), run_id)
         else:
             before, note = None, "no run beside this one records applying these factors"
-        profile = str(applied.get("profile") or "")
+        profile = applied.profile or ""
         factors = "".join(
-            f"<li>{e(p)} = {e(f'{float(firmware[p]):+.9f}')}</li>"
-            for p in ("xy", "xz", "yz")
-            if p in firmware
+            f"<li>{e(p)} = {e(f'{f:+.9f}')}</li>"
+            for p, f in (("xy", firmware.xy), ("xz", firmware.xz), ("yz", firmware.yz))
         )
         head = (
             "<p>This is a verification run through the firmware's skew correction: every "
@@ -68,26 +82,18 @@ def verification_html(run_dir: Path, results: dict, table: Any, e: Any, verdict:
             "within U.</p>"
         )
 
-    def cell(a: dict | None) -> list[str]:
-        if not isinstance(a, dict):
-            return ["—", "—"]
-        return [
-            e(f"{a['angle_deg']:.5f} ± {a['U_deg']:.5f}"),
-            verdict(a.get("verdict", "—")),
-        ]
-
     rows = []
-    for pair, after in (results.get("angles") or {}).items():
-        prev = (before or {}).get("angles", {}).get(pair) if before else None
-        rows.append([e(pair), *cell(prev), *cell(after)])
+    for pair, after in results.angles.items():
+        prev = before.angles.get(pair) if before is not None else None
+        rows.append([e(pair), *_cell(prev), *_cell(after)])
     cols = ["pair", "before / °  (± U)", "verdict", "after / °  (± U)", "verdict"]
     rows.append(
         [
             "<b>stage</b>",
             "",
-            verdict(before.get("verdict", "—")) if before else "—",
+            verdict_cell(before.verdict or "—") if before is not None else "—",
             "",
-            verdict(results.get("verdict", "—")),
+            verdict_cell(results.verdict or "—"),
         ]
     )
     out = head + table(cols, rows, "verification")
