@@ -29,7 +29,6 @@ user of the browser finds nothing in its cache).
 from __future__ import annotations
 
 import asyncio
-import json
 import re
 import threading
 from collections.abc import Awaitable, Callable
@@ -296,19 +295,25 @@ class RunFiles:
         with self._lock:
             cached = self._summaries.get(rec["id"])
         if cached is None or cached[0] != key:
+            from orthod.errors import OrthodError
+            from orthod.estimate.results import read_results
+
             try:
-                res = json.loads(results.read_text(encoding="utf-8"))
+                res = read_results(results)
                 part = {
-                    "verdict": res.get("verdict"),
+                    "verdict": res.verdict,
                     "angles": {
                         pair: {
-                            k: a.get(k) for k in ("angle_deg", "deviation_deg", "U_deg", "verdict")
+                            "angle_deg": a.angle_deg,
+                            "deviation_deg": a.deviation_deg,
+                            "U_deg": a.U_deg,
+                            "verdict": a.verdict,
                         }
-                        for pair, a in (res.get("angles") or {}).items()
+                        for pair, a in res.angles.items()
                     },
-                    "compensation": bool((res.get("compensation") or {}).get("matrix")),
+                    "compensation": res.compensation is not None and bool(res.compensation.matrix),
                 }
-            except (OSError, ValueError, AttributeError):
+            except (OrthodError, ValueError):  # unreadable, or not a results document
                 part = {"verdict": None, "angles": {}, "compensation": False}
             cached = (key, part)
             with self._lock:
