@@ -210,6 +210,26 @@ def test_residuals_are_recomputed_when_results_lack_them(demo_run: Path) -> None
             assert float(cells[7]) == pytest.approx(st["min_zone"] * 1000, abs=0.005)
 
 
+def test_a_meta_field_of_the_wrong_type_is_bad_input_naming_it(
+    demo_run: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    results = json.loads((demo_run / "results.json").read_text())
+    results["meta"]["conditions"] = {"temperature_c": "warm"}
+    (demo_run / "results.json").write_text(json.dumps(results))
+    assert main(["report", str(demo_run)]) == 2
+    assert "results.json: meta: conditions.temperature_c" in capsys.readouterr().err
+
+
+def test_results_without_meta_get_the_traceability_rebuilt_from_the_run(demo_run: Path) -> None:
+    """A results.json older than its meta: versions, files and times from the run's events."""
+    results = json.loads((demo_run / "results.json").read_text())
+    meta = results.pop("meta")
+    (demo_run / "results.json").write_text(json.dumps(results))
+    text = build_report(demo_run).read_text()
+    assert meta["bench"]["sha256"] in text and meta["campaign"]["sha256"] in text
+    assert meta["run"]["started_utc"] in text
+
+
 # -- runs without results --------------------------------------------------------
 def test_failed_run_gets_a_report_of_what_exists(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
