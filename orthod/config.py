@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import (
     BaseModel,
@@ -40,11 +40,29 @@ from orthod.estimate.settings import EncoderBudgetConfig as EncoderBudgetConfig
 from orthod.estimate.settings import OutlierConfig as OutlierConfig
 from orthod.estimate.settings import SensorBudgetConfig as SensorBudgetConfig
 from orthod.estimate.settings import UncertaintyConfig as UncertaintyConfig
+from orthod.settings_files import LazyModel, validate_file
 from orthod.settings_files import format_loc as format_loc
 from orthod.settings_files import read_yaml as read_yaml
-from orthod.settings_files import validate_file
 from orthod.settings_files import validation_problems as validation_problems
-from sim_backends.config import SimConfig, SimStageConfig
+
+
+def _sim_model() -> type[BaseModel]:
+    """The model of a bench file's ``sim:`` section: the simulator backend's, imported
+    when a bench with ``sim:`` is validated (or the bench schema printed), never
+    with this module, so that a hardware bench's files load no simulator code."""
+    from sim_backends.config import SimConfig
+
+    return SimConfig
+
+
+if TYPE_CHECKING:
+    # the type checker sees the section as what it is; at run time the field is
+    # validated through LazyModel, exactly as by the model itself
+    from sim_backends.config import SimConfig, SimStageConfig
+
+    SimSection = SimConfig
+else:
+    SimSection = Annotated[Any, LazyModel(_sim_model, "sim")]
 
 Vec3 = tuple[float, float, float]
 AXIS_DIRECTIONS: dict[str, Vec3] = {
@@ -107,7 +125,7 @@ class BenchConfig(_Strict):
     sensors: SensorsConfig | None = None
     encoders: EncodersConfig | None = None
     stage: StageConfig | None = None
-    sim: SimConfig | None = None
+    sim: SimSection | None = None
     wire_log: str | None = Field(None, description="file recording every frame on every bus")
     identity: BenchIdentity | None = None
     #: a simulated bench's ``sensors: {sample_period_s}`` (see SimBenchSensors)

@@ -10,16 +10,69 @@ campaign, bench and analysis files (:mod:`orthod.config`), studies, re-analysis.
 from __future__ import annotations
 
 import types
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 import yaml
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, GetCoreSchemaHandler, GetJsonSchemaHandler, ValidationError
+from pydantic.json_schema import JsonSchemaValue
+from pydantic_core import CoreSchema, core_schema
 
 from orthod.errors import ConfigError
 from orthod.safe_read import UnreadableFile, read_text
 from orthod.yamlio import YamlRefused, load_yaml
+
+
+class LazyModel:
+    """A field validated by a model that is imported when a value needs it: a
+    backend's section of a file (a bench file's ``sim:``), whose model lives in
+    the backend and must not be loaded with the file format itself.
+
+    Use as ``Annotated[Any, LazyModel(load, name)]``, ``load()`` returning the
+    model class (importing it there), ``name`` unique among lazy fields. The value is validated by that model exactly
+    as if the field were declared with it — pydantic merges the model's errors
+    under the field's path, so messages, paths and lines are the same —, it
+    serialises as that model does, ``model_json_schema`` shows the model (a
+    ``$ref`` to it in ``$defs``), and :func:`bool_problems` walks into it.
+    """
+
+    def __init__(self, load: Callable[[], type[BaseModel]], name: str) -> None:
+        self._load = load
+        self.name = name
+
+    def model(self) -> type[BaseModel]:
+        """The model (imported on the first call)."""
+        return self._load()
+
+    def _validate(self, value: Any) -> BaseModel:
+        return self.model().model_validate(value)
+
+    def __get_pydantic_core_schema__(
+        self, source: Any, handler: GetCoreSchemaHandler
+    ) -> CoreSchema:
+        # serialised as Any: pydantic serialises the model instance with its own
+        # schema, passing on mode, exclude_none and by_alias. The ref makes the JSON
+        # schema what a field declared with the model has (no title of its own)
+        return core_schema.no_info_plain_validator_function(
+            self._validate, ref=f"orthod.settings_files.LazyModel:{self.name}"
+        )
+
+    def __get_pydantic_json_schema__(
+        self, schema: CoreSchema, handler: GetJsonSchemaHandler
+    ) -> JsonSchemaValue:
+        inner = self.model().__pydantic_core_schema__
+        ref = core_schema.definition_reference_schema(str(inner["ref"]))
+        return handler(core_schema.definitions_schema(ref, [inner]))
+
+
+def _lazy_model(tp: Any) -> type[BaseModel] | None:
+    """The model of an ``Annotated[…, LazyModel(…)]`` type, else None."""
+    if get_origin(tp) is Annotated:
+        for meta in get_args(tp)[1:]:
+            if isinstance(meta, LazyModel):
+                return meta.model()
+    return None
 
 
 def _line_map(node: yaml.Node, path: tuple = (), out: dict | None = None) -> dict:
@@ -167,7 +220,10 @@ def _bools_as_numbers(tp: Any, value: Any, path: tuple[Any, ...]) -> Iterator[tu
             yield path
         return
     origin = get_origin(tp)
-    if origin is Annotated:
+    lazy = _lazy_model(tp)
+    if lazy is not None:
+        yield from _bools_as_numbers(lazy, value, path)
+    elif origin is Annotated:
         yield from _bools_as_numbers(get_args(tp)[0], value, path)
     elif origin in (Union, types.UnionType):
         members = [a for a in _flat_union(tp) if a is not type(None)]
@@ -214,7 +270,7 @@ def _flat_union(tp: Any) -> list[Any]:
     out: list[Any] = []
     for member in get_args(tp):
         while get_origin(member) is Annotated:
-            member = get_args(member)[0]
+            member = _lazy_model(member) or get_args(member)[0]
         if get_origin(member) in (Union, types.UnionType):
             out.extend(_flat_union(member))
         else:
