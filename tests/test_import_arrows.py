@@ -71,6 +71,26 @@ def test_version_loads_no_command_code() -> None:
     assert not [m for m in loaded if m.split(".")[0] in ("pydantic", "numpy", "yaml", "drivers")]
 
 
+def test_config_loads_no_simulator() -> None:
+    """A bench's ``sim:`` section is validated by the simulator's model, loaded
+    only when a bench file has one."""
+    loaded = _loaded_after("import orthod.config")
+    assert "orthod.config" in loaded
+    assert [m for m in loaded if m.startswith("sim_backends")] == []
+
+
+def test_check_of_a_hardware_bench_loads_no_simulator(tmp_path: Path) -> None:
+    """The check predicts readings from orthod's nominal geometry, not the simulator's."""
+    campaign = (ROOT / "configs" / "campaign-demo.yaml").read_text(encoding="utf-8")
+    bench = ROOT / "configs" / "bench-hardware-zaber.yaml"
+    lines = [f"bench: {bench}" if ln.startswith("bench:") else ln for ln in campaign.splitlines()]
+    path = tmp_path / "campaign.yaml"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    loaded = _loaded_by_command("check", str(path))
+    assert "orthod.campaign.nominal" in loaded
+    assert [m for m in loaded if m.startswith("sim_backends")] == []
+
+
 def test_check_loads_neither_the_daemon_nor_the_report_nor_a_bus() -> None:
     loaded = _loaded_by_command("check", "configs/campaign-demo.yaml")
     assert "orthod.campaign.plan" in loaded

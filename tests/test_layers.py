@@ -25,9 +25,11 @@ SIM_USERS = ("orthod.study", "orthod.cli")
 KNOWN_ARROWS = {
     ("orthod.config", "orthod.estimate.settings"): "config re-exports the analysis settings",
     ("orthod.config", "orthod.estimate.angles"): "pair names of the campaign's analysis",
-    ("orthod.config", "sim_backends.config"): "a bench's sim: section is the simulator's model",
+    ("orthod.config", "sim_backends.config"): (
+        "a bench's sim: section is the simulator's model, imported when a bench with sim: "
+        "is validated, never with config (test_import_arrows)"
+    ),
     ("orthod.store", "orthod.estimate.analysis"): "samples.csv rows as TrajectorySamples",
-    ("orthod.campaign.check", "sim_backends.bench"): "check predicts readings with the sim model",
     ("orthod.campaign.bench_access", "sim_backends.devices"): "opening a simulated bench",
 }
 #: import circles that remain (a circle found must lie inside one of these)

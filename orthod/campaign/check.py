@@ -1,7 +1,8 @@
 """``orthod check``: a campaign's plan with every problem found and its duration; moves nothing.
 
 It joins the pieces that each know one thing — the plan's points
-(:mod:`orthod.campaign.plan`), the controller's limits
+(:mod:`orthod.campaign.plan`), the readings the bench's nominal geometry
+predicts (:mod:`orthod.campaign.nominal`), the controller's limits
 (:mod:`orthod.campaign.stage_limits`) and the time model
 (:mod:`orthod.campaign.timing`) — so that none of them imports another's
 caller (the plan is data; the checks and the clock read it).
@@ -9,13 +10,11 @@ caller (the plan is data; the checks and the clock read it).
 
 from __future__ import annotations
 
-import numpy as np
-
+from orthod.campaign.nominal import nominal_bench, range_problems
 from orthod.campaign.plan import (
     CommandFor,
     Plan,
     build_plan,
-    check_sensor_ranges,
     check_travel,
     sampling_warnings,
     work_centre,
@@ -39,16 +38,11 @@ def check_campaign(
             "travel_mm is the controller's own box: every point is checked against it "
             "when the controller answers (orthod check reads it, run checks at its start)"
         )
+    # the readings from the bench's nominal geometry (orthod.campaign.nominal), both
+    # kinds of bench: the simulator is a backend, not a model planning consults
+    nominal = nominal_bench(bench, centre_mm=work_centre(plan))
+    plan.problems.extend(range_problems(plan, nominal))
     if bench.sim is not None:
-        from drivers.analog import HGC_MODELS
-        from sim_backends.bench import BenchModel, predict_readings_mm
-
-        model = BenchModel(bench.sim, work_centre_mm=work_centre(plan))
-        half = HGC_MODELS[bench.sim.sensors.model][1]
-        plan.problems.extend(
-            check_sensor_ranges(plan, lambda q: predict_readings_mm(model, np.asarray(q)), half)
-        )
-        read_time = bench.sim.sensors.read_time_s
         module_period: float | None = bench.sim.sensors.sample_period_s
 
         limits = limits_of_sim(bench)
@@ -58,9 +52,10 @@ def check_campaign(
         plan.warnings.extend(warnings)
     else:
         plan.notes.append(
-            "sensor ranges are predicted at the start of the run from a first reading "
-            "at the first point; the step grid and the controller's own limits are read "
-            "from the controller"
+            "sensor ranges predicted with the sensors centred at the work centre "
+            f"({', '.join(f'{v:.4f}' for v in nominal.zero_mm)}) mm; the run predicts them "
+            "again from a first reading at the first point; the step grid and the "
+            "controller's own limits are read from the controller"
         )
         if bench.sensors is None:  # BenchConfig refuses a hardware bench without sensors
             raise ValueError(f"bench {bench.name!r} has no sensors")

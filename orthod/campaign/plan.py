@@ -224,7 +224,8 @@ def sensor_half_ranges_mm(cfg: BenchConfig) -> dict[str, float]:
 def check_sensor_ranges(
     plan: Plan, predict, half_range_mm: float, margin_mm: float = 0.0
 ) -> list[str]:
-    """``predict(target) -> readings (3,)`` in mm (NaN: the beam misses its face)."""
+    """``predict(target) -> readings (3,)`` in mm (NaN: the beam misses its face);
+    ``margin_mm`` kept from each end of the range (what the prediction may be off by)."""
 
     def problems_at(p: PlannedPoint) -> Iterator[tuple[str, str]]:
         r = np.asarray(predict(p.target), dtype=float)
@@ -235,10 +236,15 @@ def check_sensor_ranges(
                     f"{p.label}: sensor {name}'s beam misses its face of the gauge block",
                 )
             elif abs(value) > half_range_mm - margin_mm:
+                kept = (
+                    f" less the {margin_mm:.3g} mm the prediction may be off by"
+                    if margin_mm > 0
+                    else ""
+                )
                 yield (
                     f"range {name}",
                     f"{p.label}: sensor {name} predicted at {value:+.3f} mm, outside its "
-                    f"range ±{half_range_mm:g} mm",
+                    f"range ±{half_range_mm:g} mm{kept}",
                 )
 
     return _point_problems(plan, problems_at)

@@ -24,9 +24,11 @@ average.
 One time model: the predicted duration is ``orthod check``'s
 (:func:`orthod.campaign.timing.campaign_time`).
 
-The bench's geometry is orthod's nominal one (no simulator is consulted):
-the sensors read mid-range at the bench's zero (``sim.gauge_block.zero_at_mm``,
-else the centre of travel), a line's axial sensor sees its whole length, the
+The bench's geometry is orthod's nominal one, the one ``orthod check``
+predicts readings with (:mod:`orthod.campaign.nominal`; no simulator is
+consulted): the sensors read mid-range at the bench's zero
+(``sim.gauge_block.zero_at_mm``, else the centre of travel), a line's axial
+sensor sees its whole length (within the range less the check's margin), the
 lateral ones its run-out (the misalignments the bench file states), and the
 spots move along their faces by the line's length. Lengths in mm, angles in
 degrees, times in s.
@@ -42,7 +44,8 @@ from typing import Any, Literal
 import numpy as np
 
 from drivers.base import AXES, StageLimits, Vec3, vec3
-from orthod.campaign.plan import build_plan, check_travel
+from orthod.campaign.nominal import NominalBench, nominal_bench
+from orthod.campaign.plan import build_plan, check_travel, sensor_half_ranges_mm
 from orthod.campaign.timing import UNBOUNDED, Timing, campaign_time, timing_of_bench
 from orthod.config import AXIS_DIRECTIONS, BenchConfig, CampaignConfig
 from orthod.errors import UserInputError
@@ -111,6 +114,8 @@ class PlanInputs:
     #: scatter of the points that no number of reads averages away
     positioning_sd_mm: float = 0.0
     sources: dict[str, Sourced] = field(default_factory=dict)
+    #: the bench's nominal geometry the inputs above come from (orthod.campaign.nominal)
+    nominal: NominalBench | None = None
 
 
 @dataclass(frozen=True)
@@ -195,18 +200,16 @@ def inputs_of_bench(
         model = sim.sensors.model
         noise = sim.sensors.noise_sd_mm
         src["noise_sd_mm"] = Sourced(noise, "bench sim.sensors.noise_sd_mm (one read)")
-        half = HGC_MODELS[model][1]
-        src["half_range_mm"] = Sourced(half, f"sensor model {model} (sim.sensors.model)")
-        face = float(min(sim.gauge_block.size_mm))
-        src["face_mm"] = Sourced(face, "bench sim.gauge_block.size_mm")
         travel = bench.travel_mm
         assert travel is not None  # a simulated stage always states its travel
-        if sim.gauge_block.zero_at_mm is not None:
-            zero = vec3(sim.gauge_block.zero_at_mm)
-            src["zero_mm"] = Sourced(list(zero), "bench sim.gauge_block.zero_at_mm")
-        else:
-            zero = vec3(0.5 * (lo + hi) for lo, hi in (travel[a] for a in AXES))
-            src["zero_mm"] = Sourced(list(zero), "the centre of travel (sensors centred there)")
+        nominal = nominal_bench(bench)
+        src["half_range_mm"] = Sourced(
+            nominal.half_range_min_mm, f"sensor model {model} (sim.sensors.model)"
+        )
+        assert nominal.block_mm is not None  # a simulated bench states its block
+        face = float(min(nominal.block_mm))
+        src["face_mm"] = Sourced(face, "bench sim.gauge_block.size_mm")
+        src["zero_mm"] = Sourced(list(nominal.zero_mm), nominal.zero_source)
         drift = sim.sensors.drift_rates_mm_per_min
         src["drift_mm_per_min"] = Sourced(list(drift), "bench sim.sensors.drift_mm_per_min")
         # vibration dies out over sim.stage.settle_s (e^-3 per settle_s): two of them,
@@ -217,16 +220,6 @@ def inputs_of_bench(
         )
         calibrate = sim.encoders.enabled
         st = sim.stage
-        tilt = max((max(abs(v) for v in t) for t in sim.sensors.tilt_deg.values()), default=0.0)
-        dev = max(
-            abs(st.angles_deg.xy - 90), abs(st.angles_deg.xz - 90), abs(st.angles_deg.yz - 90)
-        )
-        mis = math.radians(
-            sum(abs(v) for v in sim.gauge_block.rotation_deg)
-            + sum(abs(v) for v in st.rotation_deg)
-            + dev
-            + tilt
-        )
         step = 1.0 / st.steps_per_mm
         positioning = st.positioning_sd_mm
         src["positioning_sd_mm"] = Sourced(positioning, "bench sim.stage.positioning_sd_mm")
@@ -243,10 +236,10 @@ def inputs_of_bench(
             )
         noise = max(v[2] for v in known.values())
         src["noise_sd_mm"] = Sourced(noise, "the sensor models' repeatability (datasheet)")
-        from orthod.campaign.plan import sensor_half_ranges_mm
-
-        half = min(sensor_half_ranges_mm(bench).values())
-        src["half_range_mm"] = Sourced(half, "sensors.channels (their models' or mm_per_volt)")
+        src["half_range_mm"] = Sourced(
+            min(sensor_half_ranges_mm(bench).values()),
+            "sensors.channels (their models' or mm_per_volt)",
+        )
         face = DEFAULT_FACE_MM
         src["face_mm"] = Sourced(face, "not in the bench file: a 30 mm block assumed")
         travel = bench.travel_mm or (limits.box_mm if limits is not None else None)
@@ -259,14 +252,15 @@ def inputs_of_bench(
             {k: list(v) for k, v in travel.items()},
             "bench stage.travel_mm" if bench.travel_mm else "the controller's box",
         )
-        zero = vec3(0.5 * (lo + hi) for lo, hi in (travel[a] for a in AXES))
-        src["zero_mm"] = Sourced(list(zero), "the centre of travel (centre the sensors there)")
+        nominal = nominal_bench(bench, travel_mm=dict(travel))
+        src["zero_mm"] = Sourced(
+            list(nominal.zero_mm), "the centre of travel (centre the sensors there)"
+        )
         drift = (0.0, 0.0, 0.0)
         src["drift_mm_per_min"] = Sourced(list(drift), "unknown on hardware: a pilot run says")
         settle = max(DEFAULT_SETTLE_S, bench.sample_period_s)
         src["settle_s"] = Sourced(settle, "the campaign default (a pilot run says better)")
         calibrate = bench.encoders is not None
-        mis = math.radians(1.0)
         steps = limits.step_mm if limits is not None else None
         step = min(steps) if steps else 0.001
         positioning = 0.0
@@ -280,18 +274,19 @@ def inputs_of_bench(
         bench_ref=bench_ref,
         travel=dict(travel),
         noise_sd_mm=noise,
-        half_range_mm=half,
+        half_range_mm=nominal.half_range_min_mm,
         face_mm=face,
-        zero_mm=zero,
+        zero_mm=nominal.zero_mm,
         drift_mm_per_min=vec3(drift),
         settle_s=settle,
         resolution_mm=bench.sensor_resolution_mm(),
         timing=timing,
         calibrate=calibrate,
-        misalignment_rad=mis,
+        misalignment_rad=nominal.misalignment_rad,
         tolerance_mm=tol,
         positioning_sd_mm=positioning,
         sources=src,
+        nominal=nominal,
     )
 
 
@@ -369,11 +364,17 @@ def max_length_mm(inputs: PlanInputs, directions: dict[str, Vec3]) -> tuple[floa
     r = inputs.half_range_mm
     a = inputs.approach_mm
     room = r * (1 - RANGE_MARGIN)
+    if inputs.nominal is not None:
+        # and what orthod check keeps free for the geometry the prediction ignores
+        room = min(room, inputs.nominal.room_mm())
     # axial: the whole line and its approach points within ±R of mid-range
     axial = 2 * (room - a)
     # lateral: the run-out over half the line within the lateral sensors' range
     lateral = 2 * room / max(inputs.misalignment_rad, 1e-9)
-    face = inputs.face_mm - 2 * FACE_MARGIN_MM - 2 * a
+    spot_room = 0.5 * inputs.face_mm - FACE_MARGIN_MM
+    if inputs.nominal is not None:
+        spot_room = min(spot_room, inputs.nominal.spot_room_mm(inputs.face_mm))
+    face = 2 * (spot_room - a)
     limits = {
         f"the sensors' ±{r:g} mm range": axial,
         "the lateral sensors' range over the run-out": lateral,

@@ -20,10 +20,10 @@ from drivers.errors import DeviceError, SensorOutOfRange
 from orthod.campaign.bench_access import open_bench
 from orthod.campaign.check import check_campaign
 from orthod.campaign.looks import SequentialLooks
+from orthod.campaign.nominal import nominal_bench, range_problems
 from orthod.campaign.plan import (
     Plan,
     check_resolvable,
-    check_sensor_ranges,
     plan_problems_error,
     sensor_half_ranges_mm,
     work_centre,
@@ -163,7 +163,8 @@ def _preflight_hardware(
 ) -> list[str]:
     """Predict every point's sensor readings from a first reading at the first point.
 
-    Nominal geometry: sensor a follows x, b y, c z, one mm per mm, each
+    The bench's nominal geometry (:mod:`orthod.campaign.nominal`) with its zero
+    found from that reading: sensor a follows x, b y, c z, one mm per mm, each
     reading growing as the stage moves + (the bench file's per-channel
     ``sign`` makes it so; it is also what keeps Q-UVW right-handed). The
     real readings are still checked at every point: a sensor that leaves
@@ -174,15 +175,10 @@ def _preflight_hardware(
     first = plan.trajectories[0].points[0]
     bench.stage.move_to(first.target)
     r0 = bench.sensors.read()
-    base = np.array([r0["a"], r0["b"], r0["c"]])
-    p0 = np.asarray(first.target)
-    store.event("preflight_reading", readings_mm=base.tolist(), at_mm=list(first.target))
-    half = min(sensor_half_ranges_mm(bench_cfg).values())
-
-    def predict(q: tuple[float, float, float]) -> np.ndarray:
-        return base + (np.asarray(q) - p0)
-
-    return check_sensor_ranges(plan, predict, half)
+    base = [r0["a"], r0["b"], r0["c"]]
+    store.event("preflight_reading", readings_mm=base, at_mm=list(first.target))
+    nominal = nominal_bench(bench_cfg, centre_mm=work_centre(plan)).zeroed_at(first.target, base)
+    return range_problems(plan, nominal)
 
 
 def _run_meta(resolved: dict, loaded: LoadedCampaign, store: RunStore) -> dict:
