@@ -10,7 +10,7 @@ campaign, bench and analysis files (:mod:`orthod.config`), studies, re-analysis.
 from __future__ import annotations
 
 import types
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
@@ -231,14 +231,17 @@ def _tag_matches(model: type[BaseModel], value: dict[Any, Any]) -> bool:
     return False
 
 
-def _path_text(path: tuple[Any, ...]) -> str:
+def path_text(path: tuple[Any, ...]) -> str:
+    """A key path as the error texts write it: ``("trajectories", 2, "start_mm")`` →
+    ``trajectories[2].start_mm``."""
     text = ""
     for part in path:
         text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
     return text
 
 
-def _line_of(lines: dict, path: tuple[Any, ...]) -> int | None:
+def line_of(lines: Mapping[tuple[Any, ...], int], path: tuple[Any, ...]) -> int | None:
+    """The line of the field at ``path``, else of the nearest enclosing field that has one."""
     return next((lines[path[:n]] for n in range(len(path), 0, -1) if path[:n] in lines), None)
 
 
@@ -253,7 +256,7 @@ def nul_problems(
         if isinstance(value, str):
             if "\0" in value:
                 full = (*prefix, *path)
-                out.append((_path_text(full), _line_of(lines, full), "a NUL character in text"))
+                out.append((path_text(full), line_of(lines, full), "a NUL character in text"))
         elif isinstance(value, dict):
             for key, item in value.items():
                 walk(item, (*path, key))
@@ -275,8 +278,8 @@ def bool_problems(
         full = (*prefix, *path)
         problems.append(
             (
-                _path_text(full),
-                _line_of(lines, full),
+                path_text(full),
+                line_of(lines, full),
                 "a boolean (YAML reads yes/no/on/off/true/false as one) where a number "
                 "or a word is expected; write the value itself",
             )

@@ -29,6 +29,7 @@ from drivers.grbl.session import alarm_kind
 from drivers.hardware_bench import open_hardware_bench
 from drivers.settings import BusConfig, DeviceSettings, SensorsSettings, StageSettings
 from orthod.campaign.plan import Plan
+from orthod.campaign.problems import messages
 from orthod.campaign.stage_limits import check_stage_limits
 from orthod.config import BenchConfig, CampaignConfig
 
@@ -187,7 +188,15 @@ def test_a_controller_without_grbl_words_is_checked_in_neutral_words() -> None:
     campaign = _campaign(0.0005)
     box = AxisLimits(step_mm=0.001, max_rate_mm_min=600.0, box_mm=(0.0, 40.0))
     limits = StageLimits.uniform(box, source="read from the device")
-    problems, warnings = check_stage_limits(campaign, _plan(campaign), bench, limits)
+    found, warned = check_stage_limits(campaign, _plan(campaign), bench, limits)
+    problems, warnings = [p.message for p in found], [w.message for w in warned]
+    # each names its field as data: the campaign's tolerance, the bench's travel and feed
+    assert [p.path for p in found] == [
+        ("acquisition", "position_tolerance_mm"),
+        ("acquisition", "position_tolerance_mm"),
+        ("bench", "sim", "stage", "travel_mm"),
+    ]
+    assert [w.field for w in warned] == ["bench.sim.stage.feed_mm_min"] * 2
     assert problems == [
         *(
             f"acquisition.position_tolerance_mm 0.0005 mm is finer than one step of axis {a} "
@@ -421,6 +430,7 @@ class _TravelLeftToController:
 
     travel_mm = None
     feed_mm_min = 300.0
+    sim = None
 
 
 def test_a_travel_left_to_the_controller_checks_every_point_against_its_box() -> None:
@@ -430,19 +440,21 @@ def test_a_travel_left_to_the_controller_checks_every_point_against_its_box() ->
     inside = StageLimits.uniform(AxisLimits(box_mm=(0.0, 50.0)), controller="the device")
     assert check_stage_limits(campaign, plan, bench, inside) == ([], [])
     tight = StageLimits.uniform(AxisLimits(box_mm=(0.0, 15.0)), controller="the device")
-    problems, _ = check_stage_limits(campaign, plan, bench, tight)
-    assert problems == [
+    found, _ = check_stage_limits(campaign, plan, bench, tight)
+    # point 2 of each line is outside: the line's own field (its step × points), not its start
+    assert [p.field for p in found] == ["trajectories[0]", "trajectories[1]"]
+    assert [p.message for p in found] == [
         "trajectory 'x' point 2 (20.0000, 10.0000, 10.0000): x=20.0000 mm outside "
         "travel_mm.x [0, 15]",
         "trajectory 'y' point 2 (10.0000, 20.0000, 10.0000): y=20.0000 mm outside "
         "travel_mm.y [0, 15]",
     ]
     no_box = StageLimits.uniform(AxisLimits(step_mm=0.001), controller="the device")
-    assert check_stage_limits(campaign, plan, bench, no_box)[0] == [
+    assert messages(check_stage_limits(campaign, plan, bench, no_box)[0]) == [
         "stage travel_mm: not given, and the device states no box it accepts moves in on "
         "x, y, z; give travel_mm in the bench file"
     ]
-    assert check_stage_limits(campaign, plan, bench, None)[0] == [
+    assert messages(check_stage_limits(campaign, plan, bench, None)[0]) == [
         "stage travel_mm: not given, and the controller states no box it accepts moves "
         "in; give travel_mm in the bench file"
     ]

@@ -70,6 +70,6 @@ def check_campaign(
     set_duration(plan, campaign, bench, timing)  # until: decided: the rounds' maximum
     read_time = timing.read_s
     plan.warnings.extend(
-        sampling_warnings(campaign, read_time, bench.sample_period_s, module_period)
+        sampling_warnings(campaign, bench, read_time, bench.sample_period_s, module_period)
     )
     return plan

@@ -10,22 +10,34 @@ pass 1. ``check`` tests each against the stage travel and the sensors'
 predicted ranges, times the campaign (moves, settling, reads spaced by the
 sensors' conversion period) and warns where the period makes reads
 pointless; a campaign with any problem moves nothing.
+
+The plan is in-memory data, so dataclasses (not pydantic models): a plan of
+10 000 points is built and checked in the time ``check`` is allowed, and it
+is never read back from a file; what is shown of it (``POST /v1/check``,
+:func:`check_document`) is built from its attributes. Each finding is a
+:class:`~orthod.campaign.problems.Problem` carrying the path of its field.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 from drivers.base import outside_travel, vec3
-from orthod.config import BenchConfig, CampaignConfig, LoadedCampaign
-from orthod.errors import ConfigError
+from orthod.campaign.problems import FieldPath, Problem, sensors_field
+from orthod.config import BenchConfig, CampaignConfig
 
 Vec3 = tuple[float, float, float]
-CommandFor = Callable[[np.ndarray], np.ndarray]  # targets (N, 3) → stage commands (N, 3), mm
+FloatArray = npt.NDArray[np.float64]
+CommandFor = Callable[[FloatArray], FloatArray]  # targets (N, 3) → stage commands (N, 3), mm
+#: predicted sensor readings (3,) in mm at a stage target (NaN: the beam misses its face)
+Predict = Callable[[Vec3], npt.ArrayLike]
+#: per axis, the (low, high) of a travel box, mm
+Travel = Mapping[str, tuple[float, float]]
 
 
 #: the reads of a point are spaced by the conversion period plus this fraction of
@@ -70,6 +82,23 @@ class PlannedTrajectory:
     #: passes: 2 — approach_mm beyond the last point, then the points in reverse order
     reversal: PlannedPoint | None = None
     returns: list[PlannedPoint] = field(default_factory=list)
+    #: its index in the campaign's ``trajectories``, and that of the trajectory whose
+    #: ``start_mm`` it starts from (itself, or the one it inherits the start of)
+    source: int = field(default=0, kw_only=True)
+    start_source: int = field(default=0, kw_only=True)
+
+    @property
+    def path(self) -> FieldPath:
+        """The campaign field of the trajectory: ``("trajectories", i)``."""
+        return ("trajectories", self.source)
+
+    def path_of(self, point: PlannedPoint) -> FieldPath:
+        """The field a problem at ``point`` comes from: its approach point and first
+        point are where the start puts them (``start_mm``, its own or inherited); one
+        further along, the trajectory's step × points (or positions_mm) and direction."""
+        if point.pass_ == 0 and point.index <= 0:
+            return ("trajectories", self.start_source, "start_mm")
+        return self.path
 
     def in_order(self) -> list[PlannedPoint]:
         """Every target of the trajectory in the order the stage visits them."""
@@ -82,13 +111,18 @@ class PlannedTrajectory:
 
 @dataclass
 class Plan:
+    """Every point of a campaign, what the checks found, and its predicted duration."""
+
     trajectories: list[PlannedTrajectory]
-    problems: list[str] = field(default_factory=list)
+    #: what refuses the campaign (nothing moves while there is one)
+    problems: list[Problem] = field(default_factory=list)
     duration_s: float = 0.0
     #: the duration by what it is spent on (s): moves, settle, reads, other
     breakdown_s: dict[str, float] = field(default_factory=dict)
+    #: what the check could not do here, and where it is done instead
     notes: list[str] = field(default_factory=list)
-    warnings: list[str] = field(default_factory=list)  # the run goes ahead; say so
+    #: what the run goes ahead with, said (a field path where one setting is the cause)
+    warnings: list[Problem] = field(default_factory=list)
 
     @property
     def total_points(self) -> int:
@@ -115,8 +149,11 @@ def build_plan(campaign: CampaignConfig, command_for: CommandFor | None = None) 
     the trajectory's direction becomes that of its commands."""
     trajs = []
     acq = campaign.acquisition
+    start_source = 0
     approach = acq.approach_mm
-    for traj, start in zip(campaign.trajectories, campaign.starts(), strict=True):
+    for i, (traj, start) in enumerate(zip(campaign.trajectories, campaign.starts(), strict=True)):
+        if traj.start_mm is not None:
+            start_source = i
         d = np.asarray(traj.unit_direction)
         targets = np.asarray(start) + np.outer(np.asarray(traj.offsets_mm), d)
         if command_for is not None:
@@ -128,19 +165,31 @@ def build_plan(campaign: CampaignConfig, command_for: CommandFor | None = None) 
         appr = (
             approach_point(traj.name, pts[0].target, direction, approach) if approach > 0 else None
         )
-        reversal, returns = None, []
+        reversal: PlannedPoint | None = None
+        returns: list[PlannedPoint] = []
         if acq.passes == 2:
             returns = [PlannedPoint(p.trajectory, p.index, p.target, 1) for p in reversed(pts)]
             if approach > 0:
                 reversal = approach_point(traj.name, pts[-1].target, direction, approach, 1)
-        trajs.append(PlannedTrajectory(traj.name, direction, appr, pts, reversal, returns))
+        trajs.append(
+            PlannedTrajectory(
+                traj.name,
+                direction,
+                appr,
+                pts,
+                reversal,
+                returns,
+                source=i,
+                start_source=start_source,
+            )
+        )
     return Plan(trajectories=trajs)
 
 
 def work_centre(plan: Plan) -> Vec3:
     """The middle of the box holding every point the campaign visits (mm)."""
     pts = np.array([p.target for p in plan.all_targets()])
-    return tuple(float(v) for v in 0.5 * (pts.min(axis=0) + pts.max(axis=0)))  # type: ignore[return-value]
+    return vec3(0.5 * (pts.min(axis=0) + pts.max(axis=0)))
 
 
 def _targets_of(t: PlannedTrajectory) -> list[PlannedPoint]:
@@ -149,31 +198,33 @@ def _targets_of(t: PlannedTrajectory) -> list[PlannedPoint]:
 
 def _point_problems(
     plan: Plan, problems_at: Callable[[PlannedPoint], Iterator[tuple[str, str]]]
-) -> list[str]:
-    """Every target's problems, one line per (trajectory, kind).
+) -> list[Problem]:
+    """Every target's problems, one per (trajectory, kind).
 
     ``problems_at(point)`` yields (kind, text) for what is wrong at one target.
     A start point off by 10 mm puts every point of a line out of travel; one
     line saying so (the first point's text, and how many more share it) is
-    readable, a hundred are not.
+    readable, a hundred are not. Its field is that of the first target found
+    (:meth:`PlannedTrajectory.path_of`).
     """
-    found: dict[tuple[str, str], list[str]] = {}
+    found: dict[tuple[str, str], list[tuple[str, FieldPath]]] = {}
     counts: dict[str, int] = {}
     for t in plan.trajectories:
         targets = _targets_of(t)
         counts[t.name] = len(targets)
         for p in targets:
             for kind, text in problems_at(p):
-                found.setdefault((t.name, kind), []).append(text)
+                found.setdefault((t.name, kind), []).append((text, t.path_of(p)))
     out = []
     for (traj, _kind), texts in found.items():
         more = len(texts) - 1
         note = f" (and {more} more of its {counts[traj]} targets)" if more else ""
-        out.append(texts[0] + note)
+        text, path = texts[0]
+        out.append(Problem(text + note, path))
     return out
 
 
-def check_travel(plan: Plan, travel: dict[str, tuple[float, float]]) -> list[str]:
+def check_travel(plan: Plan, travel: Travel) -> list[Problem]:
     """The targets outside the stage's travel (mm, stage frame), one line per trajectory and axis."""
 
     def problems_at(p: PlannedPoint) -> Iterator[tuple[str, str]]:
@@ -184,26 +235,6 @@ def check_travel(plan: Plan, travel: dict[str, tuple[float, float]]) -> list[str
             )
 
     return _point_problems(plan, problems_at)
-
-
-def problem_path(campaign: CampaignConfig, problem: str) -> tuple[str, tuple]:
-    """The field a plan problem is about ("trajectories[2].start_mm"), and its key path.
-
-    A problem at a trajectory's first point or approach point comes from the
-    start it uses (its own ``start_mm``, or the one it inherits); one further
-    along, from its ``step_mm`` × ``points`` (or ``positions_mm``) and direction.
-    """
-    for i, t in enumerate(campaign.trajectories):
-        if not problem.startswith(f"trajectory {t.name!r} "):
-            continue
-        at_start = problem.startswith(
-            (f"trajectory {t.name!r} approach point", f"trajectory {t.name!r} point 0 ")
-        )
-        if at_start:
-            j = next(k for k in range(i, -1, -1) if campaign.trajectories[k].start_mm is not None)
-            return f"trajectories[{j}].start_mm", ("trajectories", j, "start_mm")
-        return f"trajectories[{i}]", ("trajectories", i)
-    return "trajectories", ("trajectories",)
 
 
 def sensor_half_ranges_mm(cfg: BenchConfig) -> dict[str, float]:
@@ -222,8 +253,8 @@ def sensor_half_ranges_mm(cfg: BenchConfig) -> dict[str, float]:
 
 
 def check_sensor_ranges(
-    plan: Plan, predict, half_range_mm: float, margin_mm: float = 0.0
-) -> list[str]:
+    plan: Plan, predict: Predict, half_range_mm: float, margin_mm: float = 0.0
+) -> list[Problem]:
     """``predict(target) -> readings (3,)`` in mm (NaN: the beam misses its face)."""
 
     def problems_at(p: PlannedPoint) -> Iterator[tuple[str, str]]:
@@ -257,7 +288,7 @@ def point_read_time_s(samples: int, read_time_s: float, sample_period_s: float) 
 MIN_TRAVEL_OVER_RESOLUTION = 20.0
 
 
-def check_resolvable(campaign: CampaignConfig, bench: BenchConfig) -> list[str]:
+def check_resolvable(campaign: CampaignConfig, bench: BenchConfig) -> list[Problem]:
     """Trajectories too short for the sensors to see them move (one problem each)."""
     noise = bench.sim.sensors.noise_sd_mm if bench.sim is not None else 0.0
     floor = max(noise, bench.sensor_resolution_mm())
@@ -265,24 +296,26 @@ def check_resolvable(campaign: CampaignConfig, bench: BenchConfig) -> list[str]:
         return []
     need = MIN_TRAVEL_OVER_RESOLUTION * floor
     out = []
-    for t in campaign.trajectories:
+    for i, t in enumerate(campaign.trajectories):
         travel = t.span_mm
         if travel < need:
             what = "noise" if noise >= bench.sensor_resolution_mm() else "resolution"
-            out.append(
+            message = (
                 f"trajectory {t.name!r} travels {travel:.4g} mm, less than "
                 f"{MIN_TRAVEL_OVER_RESOLUTION:g}× the readings' {what} ({floor:.3g} mm = "
                 f"{need:.3g} mm): no verdict could be trusted; use a longer step_mm × points (or positions_mm)"
             )
+            out.append(Problem(message, ("trajectories", i)))
     return out
 
 
 def sampling_warnings(
     campaign: CampaignConfig,
+    bench: BenchConfig,
     read_time_s: float,
     read_period_s: float,
     module_period_s: float | None,
-) -> list[str]:
+) -> list[Problem]:
     """Where the sensors' conversion period makes a campaign's reads pointless.
 
     ``read_period_s``: the spacing the bench file gives the reads of a point;
@@ -291,43 +324,41 @@ def sampling_warnings(
     """
     acq = campaign.acquisition
     n = acq.samples_per_point
-    out = []
+    out: list[Problem] = []
+    period_field = sensors_field(bench, "sample_period_s")
     if module_period_s is None:
         if n > 1 and read_period_s == 0:
             out.append(
-                f"sensors.sample_period_s is 0: the {n} reads of a point are taken back to "
-                f"back (about {read_time_s * 1e3:.0f} ms apart); a module converting slower "
-                "than that (ADAM-4017+ class: 10 conversions/s) returns the same conversion "
-                "each time. Set sensors.sample_period_s to the module's conversion period"
+                Problem(
+                    f"sensors.sample_period_s is 0: the {n} reads of a point are taken back to "
+                    f"back (about {read_time_s * 1e3:.0f} ms apart); a module converting slower "
+                    "than that (ADAM-4017+ class: 10 conversions/s) returns the same conversion "
+                    "each time. Set sensors.sample_period_s to the module's conversion period",
+                    period_field,
+                )
             )
         module_period_s = read_period_s
     if module_period_s > 0 and acq.settle_s < module_period_s:
         out.append(
-            f"acquisition.settle_s {acq.settle_s:g} s is shorter than one conversion of the "
-            f"sensors' module ({module_period_s:g} s): a point's first read may return a "
-            "conversion taken while the stage was still moving or ringing; make settle_s "
-            f"at least {module_period_s:g} s"
+            Problem(
+                f"acquisition.settle_s {acq.settle_s:g} s is shorter than one conversion of the "
+                f"sensors' module ({module_period_s:g} s): a point's first read may return a "
+                "conversion taken while the stage was still moving or ringing; make settle_s "
+                f"at least {module_period_s:g} s",
+                ("acquisition", "settle_s"),
+            )
         )
     if n > 1 and module_period_s > 0:
         span = point_read_time_s(n, read_time_s, read_period_s)
         conversions = math.floor(span / module_period_s + 1e-9) + 1
         if conversions < n:
             out.append(
-                f"the {n} reads of a point take {span:.3g} s, within {conversions} "
-                f"conversion(s) of the sensors' module ({module_period_s:g} s): the same "
-                "conversion is read again, the mean gains nothing and *_sd_mm understates "
-                "the noise; set sensors.sample_period_s to the module's period"
+                Problem(
+                    f"the {n} reads of a point take {span:.3g} s, within {conversions} "
+                    f"conversion(s) of the sensors' module ({module_period_s:g} s): the same "
+                    "conversion is read again, the mean gains nothing and *_sd_mm understates "
+                    "the noise; set sensors.sample_period_s to the module's period",
+                    period_field,
+                )
             )
     return out
-
-
-def plan_problems_error(loaded: LoadedCampaign, problems: list[str], what: str) -> ConfigError:
-    """Plan problems as a ConfigError naming, for each, the field it comes from and its line."""
-    located = []
-    for text in problems:
-        field, key = problem_path(loaded.campaign, text)
-        line = loaded.lines.get(key) or loaded.lines.get(key[:2])
-        located.append((field, line, text))
-    err = ConfigError(str(loaded.path), located)
-    err.args = (f"{loaded.path}: {what}:\n" + str(err),)
-    return err

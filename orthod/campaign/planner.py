@@ -866,7 +866,7 @@ def summary(result: PlanResult) -> dict[str, Any]:
 def check_planned(result: PlanResult) -> list[str]:
     """The planned campaign's travel problems (none expected: a planner bug otherwise)."""
     plan = build_plan(result.best.campaign)
-    return check_travel(plan, result.inputs.travel)
+    return [p.message for p in check_travel(plan, result.inputs.travel)]
 
 
 __all__ = [

@@ -37,12 +37,24 @@ def in_rounds(plan: Plan, looks: int, approach_mm: float) -> list[list[PlannedTr
                 if approach_mm > 0
                 else None
             )
-            reversal, returns = None, []
+            reversal: PlannedPoint | None = None
+            returns: list[PlannedPoint] = []
             if t.returns:
                 returns = [PlannedPoint(p.trajectory, p.index, p.target, 1) for p in reversed(pts)]
                 if approach_mm > 0:
                     reversal = approach_point(t.name, pts[-1].target, t.direction, approach_mm, 1)
-            trajs.append(PlannedTrajectory(t.name, t.direction, appr, pts, reversal, returns))
+            trajs.append(
+                PlannedTrajectory(
+                    t.name,
+                    t.direction,
+                    appr,
+                    pts,
+                    reversal,
+                    returns,
+                    source=t.source,
+                    start_source=t.start_source,
+                )
+            )
         rounds.append(trajs)
     return rounds
 

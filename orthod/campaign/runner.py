@@ -24,10 +24,10 @@ from orthod.campaign.plan import (
     Plan,
     check_resolvable,
     check_sensor_ranges,
-    plan_problems_error,
     sensor_half_ranges_mm,
     work_centre,
 )
+from orthod.campaign.problems import Problem, messages, problems_error
 from orthod.campaign.reanalysis import (
     APPLIED_FILE,
     CAMPAIGN_FILE,
@@ -93,7 +93,7 @@ def plan_or_raise(loaded: LoadedCampaign, compensation: Compensation | None = No
     # a measurement (not a simulation study) needs lines the sensors can resolve
     plan.problems.extend(check_resolvable(loaded.campaign, loaded.bench))
     if plan.problems:
-        raise plan_problems_error(
+        raise problems_error(
             loaded, plan.problems, "the campaign cannot run as planned; nothing was moved"
         )
     return plan
@@ -160,7 +160,7 @@ def resumed_compensation(resume_dir: Path, given: Compensation | None) -> Compen
 
 def _preflight_hardware(
     bench: Bench, bench_cfg: BenchConfig, plan: Plan, store: RunStore
-) -> list[str]:
+) -> list[Problem]:
     """Predict every point's sensor readings from a first reading at the first point.
 
     Nominal geometry: sensor a follows x, b y, c z, one mm per mm, each
@@ -281,18 +281,21 @@ def _prepare_hardware(
             limits = limits_of_stage(bench.stage)
             problems, warnings = check_stage_limits(loaded.campaign, plan, loaded.bench, limits)
             for warning in warnings:
-                store.event("warning", message=warning)
+                store.event("warning", message=warning.message)
             if problems:
-                store.event("stop", status="failed", reason="; ".join(problems))
+                texts = messages(problems)
+                store.event("stop", status="failed", reason="; ".join(texts))
                 raise UserInputError(
                     f"{loaded.path}: the controller cannot run this campaign; nothing "
-                    "was moved:\n  " + "\n  ".join(problems)
+                    "was moved:\n  " + "\n  ".join(texts)
                 )
         if first_run:
             problems = _preflight_hardware(bench, loaded.bench, plan, store)
             if problems:
                 store.event("stop", status="failed", reason="sensor range check failed")
-                raise UserInputError("sensor range check failed:\n  " + "\n  ".join(problems))
+                raise UserInputError(
+                    "sensor range check failed:\n  " + "\n  ".join(messages(problems))
+                )
     except SensorOutOfRange as exc:
         if control.aborted:
             _stop_stage(bench, store)
@@ -477,7 +480,7 @@ def execute(
             **start_event_fields(loaded.path, loaded.bench_path),
         )
         for warning in plan.warnings:
-            store.event("warning", message=warning)
+            store.event("warning", message=warning.message)
         if loaded.bench.sim is None:
             ended = _prepare_hardware(bench, loaded, plan, store, control, first_run=not done)
             if ended is not None:

@@ -23,6 +23,7 @@ import numpy as np
 
 from drivers.base import AXES, Stage, StageLimits
 from orthod.campaign.plan import Plan, check_travel
+from orthod.campaign.problems import Problem, stage_field
 from orthod.config import BenchConfig, CampaignConfig
 
 Box = dict[str, tuple[float, float]]
@@ -52,20 +53,24 @@ def _box_text(box: Box) -> str:
 
 def check_stage_limits(
     campaign: CampaignConfig, plan: Plan, bench: BenchConfig, limits: StageLimits | None
-) -> tuple[list[str], list[str]]:
+) -> tuple[list[Problem], list[Problem]]:
     """(problems, warnings): the step grid, the controller's box, the feed against the rates.
 
     ``limits`` None: the controller states none (only a travel left to it is a
     problem then). A bench whose ``travel_mm`` is left to the controller has
     every point checked against the controller's box instead.
     """
-    problems: list[str] = []
-    warnings: list[str] = []
+    problems: list[Problem] = []
+    warnings: list[Problem] = []
+    travel_field = stage_field(bench, "travel_mm")
     if limits is None:
         if bench.travel_mm is None:
             problems.append(
-                "stage travel_mm: not given, and the controller states no box it accepts "
-                "moves in; give travel_mm in the bench file"
+                Problem(
+                    "stage travel_mm: not given, and the controller states no box it accepts "
+                    "moves in; give travel_mm in the bench file",
+                    travel_field,
+                )
             )
         return problems, warnings
     tol = campaign.acquisition.position_tolerance_mm
@@ -74,17 +79,23 @@ def check_stage_limits(
         step = limits.axes[i].step_mm
         if step is not None and tol < step * (1 - 1e-9):
             problems.append(
-                f"acquisition.position_tolerance_mm {tol:g} mm is finer than one step of axis "
-                f"{AXES[i]} ({step:.6g} mm = 1/{1 / step:g} steps/mm, {limits.source}): the "
-                f"controller moves in whole steps; set it to at least {step:.6g} mm"
+                Problem(
+                    f"acquisition.position_tolerance_mm {tol:g} mm is finer than one step of "
+                    f"axis {AXES[i]} ({step:.6g} mm = 1/{1 / step:g} steps/mm, {limits.source}): "
+                    f"the controller moves in whole steps; set it to at least {step:.6g} mm",
+                    ("acquisition", "position_tolerance_mm"),
+                )
             )
     box = limits.box_mm
     if bench.travel_mm is None:
         missing = [a for a in AXES if box is None or a not in box]
         if missing:
             problems.append(
-                f"stage travel_mm: not given, and {limits.controller} states no box it "
-                f"accepts moves in on {', '.join(missing)}; give travel_mm in the bench file"
+                Problem(
+                    f"stage travel_mm: not given, and {limits.controller} states no box it "
+                    f"accepts moves in on {', '.join(missing)}; give travel_mm in the bench file",
+                    travel_field,
+                )
             )
         elif box is not None:
             problems.extend(check_travel(plan, box))
@@ -97,9 +108,12 @@ def check_stage_limits(
         ]
         if outside:
             problems.append(
-                f"stage travel_mm {_box_text(travel)} leaves {limits.box_name} "
-                f"{_box_text(box)} on {', '.join(outside)} {limits.box_note}. "
-                "Set travel_mm inside the box"
+                Problem(
+                    f"stage travel_mm {_box_text(travel)} leaves {limits.box_name} "
+                    f"{_box_text(box)} on {', '.join(outside)} {limits.box_note}. "
+                    "Set travel_mm inside the box",
+                    travel_field,
+                )
             )
     feed = bench.feed_mm_min
     for i in axes:
@@ -107,8 +121,11 @@ def check_stage_limits(
         if rate is not None and feed > rate * (1 + 1e-9):
             setting = f" ({limits.rate_settings[i]})" if limits.rate_settings else ""
             warnings.append(
-                f"stage feed_mm_min {feed:g} is above axis {AXES[i]}'s max rate "
-                f"{rate:g} mm/min{setting}: {limits.controller} moves it at {rate:g} mm/min"
+                Problem(
+                    f"stage feed_mm_min {feed:g} is above axis {AXES[i]}'s max rate "
+                    f"{rate:g} mm/min{setting}: {limits.controller} moves it at {rate:g} mm/min",
+                    stage_field(bench, "feed_mm_min"),
+                )
             )
     return problems, warnings
 

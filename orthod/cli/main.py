@@ -366,11 +366,11 @@ def check(campaign: Annotated[Path, typer.Argument(help="campaign YAML file")]) 
     for note in plan.notes:
         typer.echo(f"  note: {note}")
     for warning in plan.warnings:
-        err(f"warning: {warning}")
+        err(f"warning: {warning.message}")
     if plan.problems:
-        from orthod.campaign.plan import plan_problems_error
+        from orthod.campaign.problems import problems_error
 
-        raise plan_problems_error(
+        raise problems_error(
             loaded, plan.problems, f"{len(plan.problems)} problem(s); nothing would move"
         )
     typer.echo("  every point is within travel and sensor range")

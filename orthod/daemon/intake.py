@@ -18,7 +18,8 @@ import numpy as np
 import yaml
 
 from orthod.campaign.check import check_campaign
-from orthod.campaign.plan import Plan, check_resolvable, problem_path
+from orthod.campaign.plan import Plan, check_resolvable
+from orthod.campaign.problems import problem_bodies
 from orthod.config import (
     BenchConfig,
     LoadedCampaign,
@@ -109,10 +110,7 @@ def validate_submission(
     """A submission that validates and can run as planned (422 naming each field otherwise)."""
     sub = plan_submission(data, bench_cfg, command_for)
     if sub.plan.problems:
-        problems = [
-            {"path": problem_path(sub.loaded.campaign, text)[0], "line": None, "reason": text}
-            for text in sub.plan.problems
-        ]
+        problems = problem_bodies(sub.plan.problems)
         raise Invalid(
             "the campaign cannot run as planned on this bench; nothing was moved:\n  "
             + "\n  ".join(f"{p['path']}: {p['reason']}" for p in problems),

@@ -203,7 +203,7 @@ def check_document(daemon: Daemon, data: Any) -> dict[str, Any]:
     verification run through that run's C). A valid campaign that cannot run
     answers 200 with ``ok: false``, its plan, and each problem with its field path.
     """
-    from orthod.campaign.plan import problem_path
+    from orthod.campaign.problems import problem_bodies
     from orthod.daemon.intake import plan_submission
 
     # the same validation and plan as a submission, so a check that says
@@ -212,7 +212,7 @@ def check_document(daemon: Daemon, data: Any) -> dict[str, Any]:
     refuse_large_check(data)
     sub = plan_submission(data, daemon.bench_cfg, comp.command_for if comp else None)
     campaign, plan, ignored_bench = sub.loaded.campaign, sub.plan, sub.ignored_bench
-    warnings = [str(w) for w in getattr(plan, "warnings", [])]
+    warnings = [w.message for w in plan.warnings]
     if ignored_bench:
         warnings.append(
             f"the campaign's bench key is ignored: it runs on the daemon's bench "
@@ -238,9 +238,7 @@ def check_document(daemon: Daemon, data: Any) -> dict[str, Any]:
         "looks": campaign.acquisition.looks_planned if campaign.acquisition.decided else None,
         "notes": list(plan.notes),
         "warnings": warnings,
-        "problems": [
-            {"path": problem_path(campaign, text)[0], "reason": text} for text in plan.problems
-        ],
+        "problems": problem_bodies(plan.problems, with_line=False),
     }
 
 

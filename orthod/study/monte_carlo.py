@@ -177,7 +177,7 @@ class MonteCarloStudy(_Strict):
             more = len(plan.problems) - len(shown)
             raise UserInputError(
                 "the study's campaign cannot run on its bench:\n  "
-                + "\n  ".join(shown)
+                + "\n  ".join(p.message for p in shown)
                 + (f"\n  … and {more} more problems" if more else "")
             )
         return plan
@@ -399,7 +399,7 @@ def run_monte_carlo(study: MonteCarloStudy) -> dict:
     k = float(study.analysis.uncertainty.k)
     angles = summarize(errors, names)
     plan = study.plan()
-    warnings = list(plan.warnings) + coverage_warnings(angles, k, study.campaigns)
+    warnings = [w.message for w in plan.warnings] + coverage_warnings(angles, k, study.campaigns)
     sens = study.sim.sensors
     doc = {
         "study": "monte-carlo",
