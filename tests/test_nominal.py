@@ -121,7 +121,7 @@ def test_check_finds_a_line_within_the_margin_of_the_range_on_a_simulated_bench(
     # x from 20.1 (approach 20.05) to 27.3: a reads −4.95 mm at the approach point, inside
     # ±5 mm but within the 0.12 mm margin; the other end (+2.3) is well inside
     plan = check_campaign(_campaign(20.1), bench)
-    (problem,) = [p for p in plan.problems if "sensor a" in p]
+    (problem,) = [p.message for p in plan.problems if "sensor a" in p.message]
     assert "approach point" in problem and "predicted at -4.950 mm" in problem
     assert "less the 0.1" in problem and "(and " in problem  # approach and point 0 both
     assert check_campaign(_campaign(21.4), bench).problems == []
@@ -130,14 +130,14 @@ def test_check_finds_a_line_within_the_margin_of_the_range_on_a_simulated_bench(
 def test_check_predicts_ranges_on_a_hardware_bench_centred_at_the_work_centre() -> None:
     bench = load_bench(ROOT / "configs" / "bench-hardware-example.yaml")  # HG-C1050: ±15 mm
     fits = check_campaign(_campaign(11.0, points=60), bench)  # 17.7 mm + approach: ±8.9
-    assert not [p for p in fits.problems if "sensor" in p]
+    assert not [p for p in fits.problems if "sensor" in p.message]
     assert any("centred at the work centre" in n for n in fits.notes)
     plan = build_plan(_campaign(11.0, points=110))  # 32.7 mm: no centring fits ±15 mm
     nb = nominal_bench(bench, centre_mm=(27.35, 25.0, 25.0))
     problems = range_problems(plan, nb)
     # 1° assumed (hardware states none): margin 0.01745 × 16.4 mm = 0.286 mm, so the
     # approach point, points 0-5 (x ≤ 12.5) and 104-109 (x ≥ 42.2) are out: 13 of 111
-    assert problems == [
+    assert [p.message for p in problems] == [
         "trajectory 'x' approach point (10.9500, 25.0000, 25.0000): sensor a predicted at "
         "-16.400 mm, outside its range ±15 mm less the 0.286 mm the prediction may be off "
         "by (and 12 more of its 111 targets)"

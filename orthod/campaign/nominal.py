@@ -59,6 +59,7 @@ from drivers.base import AXES, Vec3, vec3
 
 if TYPE_CHECKING:
     from orthod.campaign.plan import Plan
+    from orthod.campaign.problems import Problem
     from orthod.config import BenchConfig
 
 #: misalignment of the sensors' frame to the stage assumed on hardware (the
@@ -200,7 +201,7 @@ def nominal_bench(
     )
 
 
-def range_problems(plan: Plan, nominal: NominalBench) -> list[str]:
+def range_problems(plan: Plan, nominal: NominalBench) -> list[Problem]:
     """The plan's targets whose predicted readings leave a sensor's range or face,
     the margin kept (the largest over the targets, module docstring)."""
     from orthod.campaign.plan import check_sensor_ranges
