@@ -1,6 +1,7 @@
 """The skew factor from a printed parallelogram: our own derivation
 (orthod.machine.transform.skew_factor_from_lengths) against corners built
-point by point, and the round trip through the export's virtual square."""
+point by point, and the round trip through the export's square (the Klipper driver's
+square_lengths, which the export uses)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from orthod.machine.transform import skew_factor_from_lengths, skew_transform, virtual_square
+from drivers.klipper.skew import square_lengths
+from orthod.machine.transform import skew_factor_from_lengths, skew_transform
 
 
 def _parallelogram(angle_a_deg: float, ab: float, ad: float) -> tuple[float, float, float]:
@@ -58,7 +60,7 @@ def test_a_square_printed_through_a_skewed_axis_pair() -> None:
 
 @pytest.mark.parametrize("factor", [0.0, 1e-4, -0.0123, 0.3])
 def test_the_export_square_round_trips(factor: float) -> None:
-    assert skew_factor_from_lengths(*virtual_square(factor, 100.0)) == pytest.approx(
+    assert skew_factor_from_lengths(*square_lengths(factor, 100.0)) == pytest.approx(
         factor, abs=1e-12
     )
 

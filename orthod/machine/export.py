@@ -43,6 +43,7 @@ from itertools import product
 
 import numpy as np
 
+from drivers.klipper.skew import square_lengths
 from orthod import __version__
 from orthod.errors import UserInputError
 from orthod.machine.transform import (
@@ -51,7 +52,6 @@ from orthod.machine.transform import (
     rrf_transform,
     skew_factor_from_lengths,
     skew_transform,
-    virtual_square,
 )
 
 FORMATS = ("klipper", "marlin", "rrf", "matrix")
@@ -101,7 +101,7 @@ def _residual_line(comp: RunCompensation, comment: str, residual_um: float) -> s
 
 def klipper(comp: RunCompensation, square_mm: float) -> str:
     f = comp.factors()
-    lengths = {p: virtual_square(getattr(f, p), square_mm) for p in PAIRS}
+    lengths = {p: square_lengths(getattr(f, p), square_mm) for p in PAIRS}
     printed = {p: tuple(float(f"{v:.6f}") for v in lengths[p]) for p in PAIRS}
     back = {p: skew_factor_from_lengths(*printed[p]) for p in PAIRS}
     residual = comp.residual_um(lambda r: skew_transform(back, r))
