@@ -47,14 +47,14 @@ def main() -> None:
     sigma = np.diag(sd**2)
 
     # the synthetic truth: the fitted model (what analyze(method: monte-carlo) uses)
-    from orthod.estimate.line_fits import fit_stats, fit_trajectories
+    from orthod.estimate.batch import analyze_batch
+    from orthod.estimate.line_fits import fit_stats
 
     cfg = AnalysisConfig()
-    raw = [t.s for t in trajs]
-    travels = [t.travel() for t in trajs]
-    fits = fit_trajectories(trajs, cfg, raw)
-    models = [fit_stats(f, p, tr).model for f, p, tr in zip(fits, raw, travels, strict=True)]
     outliers = cfg.outliers.rule()  # the defaults: robust, k 3, at most 20 %
+    travels = [t.travel() for t in trajs]
+    one = analyze_batch([t.s[None] for t in trajs], travels, **outliers, exact=True)
+    models = [s.model for s in fit_stats(one, travels)]
 
     t0 = time.perf_counter()
     mc = monte_carlo(

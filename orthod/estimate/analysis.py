@@ -3,9 +3,11 @@
 ``analyze`` is pure: arrays in (one :class:`TrajectorySamples` per
 trajectory, in campaign order), the results document of docs/reference.md §5 out.
 It runs the steps in order and assembles the document; the steps live in
-``line_fits`` (the lines), ``drift_removal`` (two passes), ``calibration``,
-``uncertainty`` and ``budget``. ``TrajectorySamples`` (``samples``) and
-``fit_trajectories`` stay importable from here.
+the pipeline :func:`orthod.estimate.batch.analyze_batch` (lines, rejection,
+drift, calibration: the same functions the Monte Carlo runs on many trials,
+here on a batch of one), ``line_fits`` (its lines as records),
+``drift_removal`` (two passes), ``uncertainty`` and ``budget``.
+``TrajectorySamples`` (``samples``) stays importable from here.
 """
 
 from __future__ import annotations
@@ -22,17 +24,19 @@ from orthod.estimate.angles import (
     pairs,
     verdict,
 )
-from orthod.estimate.budget import budget_record, calibration_u_record
-from orthod.estimate.calibration import ScaleCalibration, fit_scale_calibration
+from orthod.estimate.batch import CalibrationMode, analyze_batch
+from orthod.estimate.budget import budget_record, calibration_record
+from orthod.estimate.calibration import ScaleCalibration
 from orthod.estimate.correction_matrix import compensation_from_axes, stage_axes
 from orthod.estimate.drift import DriftFit
 from orthod.estimate.drift_removal import (
     drift_plan,
     drift_record,
-    remove_drift,
+    drift_separable,
+    pass_times,
     reversal_records,
 )
-from orthod.estimate.line_fits import fit_stats, fit_trajectories, refit, slope_per_travel
+from orthod.estimate.line_fits import fit_stats, line_fits, slope_per_travel
 from orthod.estimate.lines import LineFit
 from orthod.estimate.results import RESULTS_SCHEMA, Results
 from orthod.estimate.samples import TrajectorySamples
@@ -55,30 +59,26 @@ __all__ = [
     "Results",
     "TrajectorySamples",
     "analyze",
-    "fit_trajectories",
     "short_lines",
 ]
 
 
-def _calibration(
-    trajs: list[TrajectorySamples],
-    cfg: AnalysisConfig,
-    points: list[np.ndarray],
-    fits: list[LineFit],
-) -> tuple[ScaleCalibration | None, str]:
-    """The scale calibration the settings ask for, and a note on why (not)."""
+def _calibration_mode(
+    trajs: list[TrajectorySamples], cfg: AnalysisConfig
+) -> tuple[CalibrationMode, str]:
+    """How the pipeline runs the scale calibration the settings ask for
+    ("on": must, "try": where it can, "off"), and a note on why not."""
     mode = cfg.scale_calibration
-    encs = [t.enc for t in trajs if t.enc is not None]
     if mode == "none":
-        return None, "off (analysis.scale_calibration: none)"
-    if len(encs) < len(trajs):
+        return "off", "off (analysis.scale_calibration: none)"
+    if any(t.enc is None for t in trajs):
         if mode == "encoder":
             raise EstimationError(
                 "analysis.scale_calibration: encoder needs encoder readings (enc_x_mm, "
                 "enc_y_mm, enc_z_mm) in every row; these samples have none "
                 "(use scale_calibration: auto or none)"
             )
-        return None, "skipped: no encoder readings"
+        return "off", "skipped: no encoder readings"
     # What the trajectories were commanded to span decides, not the encoders'
     # micrometre jitter across them, which would make any set look 3-D.
     dirs = np.array([t.stage_direction() for t in trajs])
@@ -89,14 +89,8 @@ def _calibration(
         )
         if mode == "encoder":
             raise EstimationError(msg + "; or set analysis.scale_calibration: none")
-        return None, f"skipped: {msg}"
-    try:
-        cal = fit_scale_calibration(points, encs, [f.used for f in fits])
-    except EstimationError as exc:
-        if mode == "encoder":
-            raise
-        return None, f"skipped: {exc}"
-    return cal, "encoder-referenced"
+        return "off", f"skipped: {msg}"
+    return ("on" if mode == "encoder" else "try"), "encoder-referenced"
 
 
 def _straightness_u(
@@ -183,22 +177,36 @@ def analyze(
     travels = [t.travel() for t in trajs]
     names = [t.name for t in trajs]
     fit_passes, estimate_drift = drift_plan(trajs, cfg)
-    drift: DriftFit | None = None
-    if fit_passes:
-        # from here on "raw" are the readings with drift and reversals removed
-        raw, raw_fits, drift = remove_drift(trajs, cfg, raw, travels, resolution_mm, estimate_drift)
-    else:
-        raw_fits = fit_trajectories(trajs, cfg, raw, resolution_mm)
-    stats = [fit_stats(f, p, tr) for f, p, tr in zip(raw_fits, raw, travels, strict=True)]
-
-    cal, cal_note = _calibration(trajs, cfg, raw, raw_fits)
-    if cal is not None:
+    if fit_passes and estimate_drift:
+        estimate_drift = drift_separable(trajs, cfg, raw, travels)
+    cal_mode, cal_note = _calibration_mode(trajs, cfg)
+    # the pipeline on a batch of one, with the single run's arithmetic (batch.py)
+    batch = analyze_batch(
+        [p[None] for p in raw],
+        travels,
+        [np.asarray(t.enc, dtype=float)[None] for t in trajs] if cal_mode != "off" else None,
+        calibrate=cal_mode,
+        **cfg.outliers.rule(),
+        resolution_mm=resolution_mm,
+        times_min=pass_times(trajs) if fit_passes else None,
+        passes=[t.passes for t in trajs] if fit_passes else None,
+        drift=estimate_drift,
+        exact=True,
+        names=names,
+    )
+    drift: DriftFit | None = batch.drift
+    # from here on "raw" are the readings with drift and reversals removed
+    raw = [p[0] for p in batch.points_raw]
+    stats = fit_stats(batch, travels)
+    cal: ScaleCalibration | None = None
+    if batch.gain is not None:
+        cal = ScaleCalibration(factors=batch.factors[0], gain=batch.gain[0])
         points = [cal.correct(p) for p in raw]
-        fits = [
-            refit(f, p, tr, n) for f, p, tr, n in zip(raw_fits, points, travels, names, strict=True)
-        ]
+        fits = line_fits(batch, raw=False)
     else:
-        points, fits = raw, raw_fits
+        if batch.calibration_skipped is not None:
+            cal_note = f"skipped: {batch.calibration_skipped}"
+        points, fits = raw, line_fits(batch, raw=True)
 
     lines: dict[str, dict[str, Any]] = {}
     for t, f, p in zip(trajs, fits, points, strict=True):
@@ -391,7 +399,5 @@ def analyze(
     if drift is not None and drift.estimated:
         doc["drift"] = drift_record(drift, noise_var)
     if cal is not None:
-        cal_doc = cal.record("encoders")
-        cal_doc.update(calibration_u_record(cal.factors, cf.scale_factor_u(), cfg.uncertainty.k))
-        doc["calibration"] = cal_doc
+        doc["calibration"] = calibration_record(cal, cf.scale_factor_u(), cfg.uncertainty.k)
     return Results.model_validate(doc)

@@ -18,12 +18,13 @@ interval that k ± U maps to, and only where that interval excludes 0°.
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
 from orthod.estimate import uncertainty as unc
-from orthod.estimate.calibration import SENSOR_AXES
+from orthod.estimate.calibration import SENSOR_AXES, ScaleCalibration
+from orthod.estimate.results import BudgetComponent, Calibration, PairBudget, UncertaintyBudget
 
 BUDGET_METHOD = (
     "closed form, first order (ISO/IEC Guide 98-3): independent components, u² = Σ u_i², U = k·u"
@@ -62,24 +63,33 @@ _KINDS: dict[str, _Kind] = {
 UInput = float | dict[str, float] | None
 
 
-def _row(name: str, var_rad2: float, u_input: UInput, notes: str) -> dict[str, Any]:
-    """One budget row: component ``name`` contributing variance ``var_rad2`` (rad²)."""
+def _row(
+    name: str, var_rad2: float, u_input: UInput, notes: str, u_total_deg: float
+) -> BudgetComponent:
+    """One budget row: component ``name`` contributing variance ``var_rad2`` (rad²)
+    to a pair whose budget adds up to ``u_total_deg``."""
     kind = _KINDS[name]
-    u_deg = math.degrees(math.sqrt(max(var_rad2, 0.0)))
+    u_deg = _u_deg(var_rad2)
     sens = None
     if isinstance(u_input, int | float) and u_input > 0:
         sens = u_deg / float(u_input)
-    return {
-        "name": name,
-        "type": kind.type,
-        "input": kind.input,
-        "u_input": u_input,
-        "unit": kind.unit,
-        "distribution": kind.distribution,
-        "sensitivity_deg_per_unit": sens,
-        "u_deg": u_deg,
-        "notes": notes,
-    }
+    return BudgetComponent(
+        name=name,
+        type=kind.type,
+        input=kind.input,
+        u_input=u_input,
+        unit=kind.unit,
+        distribution=kind.distribution,
+        sensitivity_deg_per_unit=sens,
+        u_deg=u_deg,
+        notes=notes,
+        share=(u_deg / u_total_deg) ** 2 if u_total_deg > 0 else 0.0,
+    )
+
+
+def _u_deg(var_rad2: float) -> float:
+    """A component's u, deg, from its variance, rad²."""
+    return math.degrees(math.sqrt(max(var_rad2, 0.0)))
 
 
 def _included(
@@ -165,7 +175,7 @@ def budget_record(
     linearity_mm: float,
     encoder_resolution_given_mm: float,
     drift_rate_u_mm_per_min: np.ndarray | None = None,
-) -> dict[str, Any]:
+) -> UncertaintyBudget:
     """``uncertainty_budget`` of results.json (see module).
 
     ``noise_sd_mm`` (3,) the sensors' noise per point (u, v, w); the Type-B
@@ -180,27 +190,24 @@ def budget_record(
         encoder_resolution_given_mm=encoder_resolution_given_mm,
         drift_rate_u_mm_per_min=drift_rate_u_mm_per_min,
     )
-    pairs: dict[str, dict[str, Any]] = {}
+    pairs: dict[str, PairBudget] = {}
     for p, pair in enumerate(pair_names):
-        rows = [
-            _row(
-                name,
-                float(cf.variances[name][..., p]) if name in cf.variances else 0.0,
-                u_in,
-                notes,
-            )
-            for name, u_in, notes in included
+        var = [
+            float(cf.variances[name][..., p]) if name in cf.variances else 0.0
+            for name, _, _ in included
         ]
-        u_deg = math.sqrt(sum(r["u_deg"] ** 2 for r in rows))
-        for r in rows:
-            r["share"] = (r["u_deg"] / u_deg) ** 2 if u_deg > 0 else 0.0
-        pairs[pair] = {
-            "components": rows,
-            "u_deg": u_deg,
-            "U_deg": k * u_deg,
-            "u_reported_deg": float(u_reported_deg[p]),
-        }
-    return {"method": BUDGET_METHOD, "k": k, "pairs": pairs}
+        u_deg = math.sqrt(sum(_u_deg(v) ** 2 for v in var))
+        rows = [
+            _row(name, v, u_in, notes, u_deg)
+            for (name, u_in, notes), v in zip(included, var, strict=True)
+        ]
+        pairs[pair] = PairBudget(
+            components=rows,
+            u_deg=u_deg,
+            U_deg=k * u_deg,
+            u_reported_deg=float(u_reported_deg[p]),
+        )
+    return UncertaintyBudget(method=BUDGET_METHOD, k=k, pairs=pairs)
 
 
 def tilt_interval_deg(factor: float, expanded_u: float) -> tuple[float, float] | None:
@@ -216,17 +223,14 @@ def tilt_interval_deg(factor: float, expanded_u: float) -> tuple[float, float] |
     return math.degrees(math.acos(1.0 / lo_k)), math.degrees(math.acos(1.0 / hi_k))
 
 
-def calibration_u_record(factors: np.ndarray, u_k: np.ndarray, k: float) -> dict[str, Any]:
-    """Keys added to results.json's ``calibration`` (see module)."""
-    out: dict[str, Any] = {
-        "scale_factor_u": dict(zip(SENSOR_AXES, (float(x) for x in u_k), strict=True)),
-        "scale_factor_U": dict(zip(SENSOR_AXES, (float(k * x) for x in u_k), strict=True)),
-        "k": k,
-    }
+def calibration_record(cal: ScaleCalibration, u_k: np.ndarray, k: float) -> Calibration:
+    """results.json's ``calibration``: the factors and gain of ``cal``, each
+    factor's standard uncertainty ``u_k`` (3,) and what k·u says of the tilts
+    (see module)."""
     intervals: dict[str, list[float]] = {}
     bounds: dict[str, float] = {}
     gain: list[str] = []
-    for ax, f, u in zip(SENSOR_AXES, factors, u_k, strict=True):
+    for ax, f, u in zip(SENSOR_AXES, cal.factors, u_k, strict=True):
         iv = tilt_interval_deg(float(f), float(k * u))
         if iv is None:
             gain.append(ax)
@@ -234,7 +238,15 @@ def calibration_u_record(factors: np.ndarray, u_k: np.ndarray, k: float) -> dict
             intervals[ax] = [iv[0], iv[1]]
         else:
             bounds[ax] = iv[1]
-    out["tilt_interval_deg"] = intervals
-    out["tilt_upper_bound_deg"] = bounds
-    out["below_one"] = gain
-    return out
+    return Calibration(
+        scale_factors=dict(zip(SENSOR_AXES, cal.factors.tolist(), strict=True)),
+        tilt_deg=cal.tilt_deg(),
+        gain_mm_per_mm=cal.gain.tolist(),
+        source="encoders",
+        scale_factor_u=dict(zip(SENSOR_AXES, (float(x) for x in u_k), strict=True)),
+        scale_factor_U=dict(zip(SENSOR_AXES, (float(k * x) for x in u_k), strict=True)),
+        k=k,
+        tilt_interval_deg=intervals,
+        tilt_upper_bound_deg=bounds,
+        below_one=gain,
+    )

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -41,7 +40,7 @@ class ScaleCalibration:
 
     def correct(self, readings: np.ndarray) -> np.ndarray:
         """Readings (…, 3) mm divided by their sensor's factor."""
-        return np.asarray(readings, dtype=float) / self.factors
+        return np.asarray(np.asarray(readings, dtype=float) / self.factors)
 
     def tilt_deg(self) -> dict[str, float]:
         """The tilt arccos(1/k) each factor implies, deg, only where k ≥ 1."""
@@ -49,14 +48,6 @@ class ScaleCalibration:
             ax: math.degrees(math.acos(1.0 / float(k)))
             for ax, k in zip(SENSOR_AXES, self.factors, strict=True)
             if k >= 1.0
-        }
-
-    def record(self, source: str) -> dict[str, Any]:
-        return {
-            "scale_factors": dict(zip(SENSOR_AXES, self.factors.tolist(), strict=True)),
-            "tilt_deg": self.tilt_deg(),
-            "gain_mm_per_mm": self.gain.tolist(),
-            "source": source,
         }
 
 
@@ -70,32 +61,99 @@ def scale_factors_from_gain(gain: np.ndarray) -> np.ndarray:
         return np.where(q > 0, 1.0 / np.sqrt(np.where(q > 0, q, 1.0)), np.nan)
 
 
+#: the encoders' scatter matrix ÷ its trace with a singular value below this: the
+#: trajectories do not span three stage directions
+RANK_TOL = 1e-9
+
+_RANK_MESSAGE = (
+    "scale calibration needs trajectories along three independent stage directions "
+    "(or set analysis.scale_calibration: none)"
+)
+
+
+def gain(
+    readings: list[np.ndarray],
+    positions: list[np.ndarray],
+    used: list[np.ndarray],
+    *,
+    exact: bool = False,
+) -> np.ndarray:
+    """G (B, 3, 3) by least squares: readings = G·positions + one intercept per trajectory.
+
+    The one implementation of the gain regression, for B trials at once.
+    readings (B, N_j, 3) mm Q-UVW and positions (B or 1, N_j, 3) mm O-XYZ per
+    trajectory j; used (B, N_j) bool, the points the rejection kept. G =
+    (Σ r̃ẽᵀ)(Σ ẽẽᵀ)⁻¹ with r̃, ẽ each trajectory's kept points less their
+    mean. EstimationError when some trial's positions do not span three
+    stage directions (every trial of a Monte Carlo shares the design, so
+    one lacking is all lacking).
+
+    ``exact`` (one run): per trial, on the kept points selected by index (a
+    trajectory with fewer than two left out), the arithmetic results.json
+    has always been computed with; otherwise the kept points weighted by the
+    0/1 mask, no loop over trials (the same G to rounding; see
+    :mod:`orthod.estimate.lines` for why both).
+    """
+    if exact:
+        out = []
+        for b in range(readings[0].shape[0]):
+            a = np.zeros((3, 3))  # Σ r̃ ẽᵀ
+            bm = np.zeros((3, 3))  # Σ ẽ ẽᵀ
+            for r, e, m in zip(readings, positions, used, strict=True):
+                rb = np.asarray(r[b], dtype=float)[m[b]]
+                eb = np.asarray(e[min(b, len(e) - 1)], dtype=float)[m[b]]
+                if len(rb) < 2:
+                    continue
+                rt = rb - rb.mean(axis=0)
+                et = eb - eb.mean(axis=0)
+                a += rt.T @ et
+                bm += et.T @ et
+            _check_rank(bm[None])
+            out.append(np.linalg.solve(bm, a.T).T)
+        return np.array(out)
+    acc: np.ndarray | float = 0.0
+    bacc: np.ndarray | float = 0.0
+    for p, e, w in zip(readings, positions, used, strict=True):
+        wf = w.astype(float)[..., None]
+        n = wf.sum(axis=1)
+        e = np.broadcast_to(e, p.shape)
+        pt = (p - (wf * p).sum(axis=1, keepdims=True) / n[:, None]) * wf
+        et = (e - (wf * e).sum(axis=1, keepdims=True) / n[:, None]) * wf
+        acc = acc + np.matmul(np.swapaxes(pt, 1, 2), et)
+        bacc = bacc + np.matmul(np.swapaxes(et, 1, 2), et)
+    bm_all = np.asarray(bacc)
+    _check_rank(bm_all)
+    return np.swapaxes(np.linalg.solve(bm_all, np.swapaxes(np.asarray(acc), -1, -2)), -1, -2)
+
+
+def _check_rank(bm: np.ndarray) -> None:
+    """EstimationError unless every Σẽẽᵀ (B, 3, 3) has full rank (relative to its trace)."""
+    scale = np.maximum(np.trace(bm, axis1=-2, axis2=-1), 1e-300)
+    if np.any(np.linalg.matrix_rank(bm / scale[:, None, None], tol=RANK_TOL) < 3):
+        raise EstimationError(_RANK_MESSAGE)
+
+
 def gain_matrix(
     readings: list[np.ndarray], positions: list[np.ndarray], used: list[np.ndarray]
 ) -> np.ndarray:
-    """G (3, 3) by least squares: readings = G·positions + one intercept per trajectory.
+    """G (3, 3) of one run (readings, positions (N_j, 3) mm, used (N_j,)):
+    :func:`gain` on a batch of one."""
+    g = gain(
+        [np.asarray(r, dtype=float)[None] for r in readings],
+        [np.asarray(e, dtype=float)[None] for e in positions],
+        [np.asarray(m, dtype=bool)[None] for m in used],
+        exact=True,
+    )
+    return np.asarray(g[0])
 
-    readings and positions are (N_j, 3) per trajectory (mm); used masks the
-    points kept by the rejection.
-    """
-    a = np.zeros((3, 3))  # Σ r̃ ẽᵀ
-    b = np.zeros((3, 3))  # Σ ẽ ẽᵀ
-    for r, e, m in zip(readings, positions, used, strict=True):
-        r = np.asarray(r, dtype=float)[m]
-        e = np.asarray(e, dtype=float)[m]
-        if len(r) < 2:
-            continue
-        rt = r - r.mean(axis=0)
-        et = e - e.mean(axis=0)
-        a += rt.T @ et
-        b += et.T @ et
-    scale = max(float(np.trace(b)), 1e-300)
-    if np.linalg.matrix_rank(b / scale, tol=1e-9) < 3:
+
+def check_factors(k: np.ndarray) -> None:
+    """EstimationError when some scale factor has no solution (NaN: q ≤ 0)."""
+    if not np.all(np.isfinite(k)):
         raise EstimationError(
-            "scale calibration needs trajectories along three independent stage directions "
-            "(or set analysis.scale_calibration: none)"
+            "scale calibration has no solution (readings inconsistent with unit stage axes); "
+            "check the encoder scale or set analysis.scale_calibration: none"
         )
-    return np.linalg.solve(b, a.T).T
 
 
 def fit_scale_calibration(
@@ -104,9 +162,5 @@ def fit_scale_calibration(
     """The three scale factors from readings and encoder positions (see module)."""
     g = gain_matrix(readings, positions, used)
     k = scale_factors_from_gain(g)
-    if not np.all(np.isfinite(k)):
-        raise EstimationError(
-            "scale calibration has no solution (readings inconsistent with unit stage axes); "
-            "check the encoder scale or set analysis.scale_calibration: none"
-        )
+    check_factors(k)
     return ScaleCalibration(factors=k, gain=g)

@@ -1,9 +1,11 @@
 """Two passes in the analysis: drift and reversals fitted with the lines, removed, recorded.
 
 ``drift_plan`` decides from the settings and the data whether to fit the
-passes' reversals and the sensors' drift rates; ``remove_drift`` fits them
-jointly with the lines (:mod:`orthod.estimate.drift`) and removes them;
-``drift_record`` and ``reversal_records`` are their results.json entries.
+passes' reversals and the sensors' drift rates, ``drift_separable`` whether
+the points' times allow the rates; the pipeline
+(:func:`orthod.estimate.batch.analyze_batch`) fits them jointly with the
+lines (:mod:`orthod.estimate.drift`) and removes them; ``drift_record`` and
+``reversal_records`` are their results.json entries.
 """
 
 from __future__ import annotations
@@ -14,7 +16,6 @@ import numpy as np
 
 from orthod.errors import EstimationError
 from orthod.estimate.drift import DriftFit, check_separable, fit_drift
-from orthod.estimate.line_fits import fit_trajectories, refit
 from orthod.estimate.lines import LineFit
 from orthod.estimate.samples import TrajectorySamples
 from orthod.estimate.settings import AnalysisConfig
@@ -43,45 +44,42 @@ def drift_plan(trajs: list[TrajectorySamples], cfg: AnalysisConfig) -> tuple[boo
     return True, True
 
 
-def remove_drift(
+def pass_times(trajs: list[TrajectorySamples]) -> list[np.ndarray]:
+    """Each point's time, min since the run's start (zeros where a line has none)."""
+    return [
+        (np.asarray(t.time_s, float) if t.time_s is not None else np.zeros(len(t.index))) / 60.0
+        for t in trajs
+    ]
+
+
+def drift_separable(
     trajs: list[TrajectorySamples],
     cfg: AnalysisConfig,
     raw: list[np.ndarray],
     travels: list[np.ndarray],
-    resolution_mm: float,
-    estimate: bool,
-) -> tuple[list[np.ndarray], list[LineFit], DriftFit]:
-    """Drift (when ``estimate``) and reversals fitted jointly with the lines and removed.
+) -> bool:
+    """Whether the drift rates can be estimated from these points' times.
 
-    Fitted on every point, removed, the gross-error rejection run on what
-    remains, fitted again on the points it kept, removed from the raw
-    readings; the lines are refitted on the same points. Returns the
-    corrected readings, the line fits and the drift fit (B = 1).
+    The pipeline's first drift fit (every point) is checked
+    (:func:`~orthod.estimate.drift.check_separable`): ``drift: estimate``
+    raises when it cannot, ``auto`` falls back to the reversals only (e.g.
+    a return pass cut short after a point or two).
     """
-    names = [t.name for t in trajs]
-    times = [
-        (np.asarray(t.time_s, float) if t.time_s is not None else np.zeros(len(t.index))) / 60.0
-        for t in trajs
-    ]
-    passes = [t.passes for t in trajs]
-    batch = [p[None] for p in raw]
-    first = fit_drift(batch, travels, times, passes, None, estimate_rate=estimate)
-    if estimate:
-        try:
-            check_separable(first, names)
-        except EstimationError:
-            if cfg.drift == "estimate":
-                raise
-            # auto: e.g. a return pass cut short after a point or two; reversals only
-            estimate = False
-            first = fit_drift(batch, travels, times, passes, None, estimate_rate=False)
-    corrected = [first.correct(j, b, times[j], passes[j])[0] for j, b in enumerate(batch)]
-    fits = fit_trajectories(trajs, cfg, corrected, resolution_mm)
-    used = [f.used[None] for f in fits]
-    drift = fit_drift(batch, travels, times, passes, used, estimate_rate=estimate)
-    corrected = [drift.correct(j, b, times[j], passes[j])[0] for j, b in enumerate(batch)]
-    fits = [refit(f, p, tr, n) for f, p, tr, n in zip(fits, corrected, travels, names, strict=True)]
-    return corrected, fits, drift
+    first = fit_drift(
+        [p[None] for p in raw],
+        travels,
+        pass_times(trajs),
+        [t.passes for t in trajs],
+        None,
+        estimate_rate=True,
+    )
+    try:
+        check_separable(first, [t.name for t in trajs])
+    except EstimationError:
+        if cfg.drift == "estimate":
+            raise
+        return False
+    return True
 
 
 def drift_record(drift: DriftFit, noise_var: np.ndarray) -> dict[str, Any]:

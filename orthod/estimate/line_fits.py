@@ -1,23 +1,24 @@
-"""The trajectories' lines as the analysis fits them, and what the uncertainty needs of them.
+"""The trajectories' lines as the single-run analysis reads them from the pipeline.
 
-``fit_trajectories``: TLS with gross-error rejection (the settings'
-:meth:`~orthod.estimate.settings.OutlierConfig.rule`), one line per
-trajectory; ``refit``: the same points fitted again after a correction;
-``fit_stats``: slope, Σ(t − t̄)² and scatter of the raw readings for the
-closed-form uncertainty; ``slope_per_travel``: the measured advance per mm of
-stage travel, for the compensation. Readings in mm (Q-UVW), travel in mm.
+:func:`orthod.estimate.batch.analyze_batch` fits the lines of one run as a
+batch of one (``exact``); ``line_fits`` turns its trial 0 into one
+:class:`~orthod.estimate.lines.LineFit` per trajectory (raw or final),
+``fit_stats`` into what the closed-form uncertainty and the Monte Carlo
+need of each raw line, and ``slope_per_travel`` gives the measured advance
+per mm of stage travel, for the compensation. Readings in mm (Q-UVW),
+travel in mm.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from orthod.errors import EstimationError
-from orthod.estimate.lines import LineFit, best_fit, fit_with_rejection
-from orthod.estimate.samples import TrajectorySamples
-from orthod.estimate.settings import AnalysisConfig
+from orthod.estimate.batch import BatchFits
+from orthod.estimate.lines import Line, LineFit
 
 
 def slope_per_travel(fit: LineFit, points: np.ndarray, travel: np.ndarray) -> np.ndarray:
@@ -28,33 +29,26 @@ def slope_per_travel(fit: LineFit, points: np.ndarray, travel: np.ndarray) -> np
     var = float(t @ t)
     if var <= 0:
         raise EstimationError("zero travel among the points used")
-    return fit.line.direction * float(along @ t) / var
+    return np.asarray(fit.line.direction * float(along @ t) / var)
 
 
-def fit_trajectories(
-    trajs: list[TrajectorySamples],
-    cfg: AnalysisConfig,
-    points: list[np.ndarray],
-    resolution_mm: float = 0.0,
-) -> list[LineFit]:
-    """One line per trajectory through ``points`` (N_j, 3) mm, with the settings' rejection."""
-    rule = cfg.outliers.rule()
-    return [
-        fit_with_rejection(p, t.travel(), **rule, resolution_mm=resolution_mm, name=t.name)
-        for t, p in zip(trajs, points, strict=True)
-    ]
-
-
-def refit(fit: LineFit, points: np.ndarray, travel: np.ndarray, name: str) -> LineFit:
-    """The same points kept, fitted again (after the scale correction)."""
-    line = best_fit(points[fit.used], travel[fit.used], name)
-    return LineFit(
-        line=line,
-        used=fit.used,
-        rejected=fit.rejected,
-        threshold_mm=fit.threshold_mm,
-        noise_mm=fit.noise_mm,
-    )
+def line_fits(fits: BatchFits, *, raw: bool) -> list[LineFit]:
+    """Trial 0's lines as :class:`LineFit` (``raw``: before the scale calibration)."""
+    cs = fits.centroids_raw if raw else fits.centroids
+    ds = fits.directions_raw if raw else fits.directions
+    out = []
+    for j, used in enumerate(fits.used):
+        thr, s = float(fits.threshold_mm[0, j]), float(fits.noise_mm[0, j])
+        out.append(
+            LineFit(
+                line=Line(point=cs[0, j], direction=ds[0, j]),
+                used=used[0],
+                rejected=[int(i) for i in np.flatnonzero(~used[0])],
+                threshold_mm=None if math.isnan(thr) else thr,
+                noise_mm=None if math.isnan(s) else s,
+            )
+        )
+    return out
 
 
 @dataclass(frozen=True)
@@ -69,24 +63,22 @@ class FitStats:
     model: np.ndarray  # (N, 3) the fitted model's raw readings at every point
 
 
-def fit_stats(fit: LineFit, points: np.ndarray, travel: np.ndarray) -> FitStats:
-    """:class:`FitStats` of a fit over its used points (raw readings mm, travel mm)."""
-    used = fit.used
-    p, t = points[used], travel[used]
-    tbar = t.mean()
-    tc = t - tbar
-    sxx = float(tc @ tc)
-    if sxx <= 0:
-        raise EstimationError("zero travel among the points used")
-    slope = tc @ (p - fit.point) / sxx
-    rel = p - fit.point
-    perp = rel - np.outer(rel @ fit.direction, fit.direction)
-    model = fit.point + np.outer(travel - tbar, slope)
-    return FitStats(
-        slope=slope,
-        sxx=sxx,
-        scatter=perp.T @ perp,
-        n_used=int(used.sum()),
-        direction=fit.direction,
-        model=model,
-    )
+def fit_stats(fits: BatchFits, travels: list[np.ndarray]) -> list[FitStats]:
+    """Trial 0's :class:`FitStats` per trajectory; the model is the raw line's
+    centroid plus the slope times the travel from the kept points' mean travel."""
+    out = []
+    for j, tr in enumerate(travels):
+        used = fits.used[j][0]
+        slope = fits.slopes_raw[0, j]
+        model = fits.centroids_raw[0, j] + np.outer(tr - tr[used].mean(), slope)
+        out.append(
+            FitStats(
+                slope=slope,
+                sxx=float(fits.sxx[0, j]),
+                scatter=fits.scatter_raw[0, j],
+                n_used=int(fits.n_used[0, j]),
+                direction=fits.directions_raw[0, j],
+                model=model,
+            )
+        )
+    return out

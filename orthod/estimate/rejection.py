@@ -1,10 +1,12 @@
 """Gross-error rejection: the one implementation of the rule (docs/estimator.md).
 
-Both the single analysis (:func:`orthod.estimate.lines.fit_with_rejection`,
-a batch of one) and the vectorised one (:func:`orthod.estimate.batch.reject`,
-B trials at once) run :func:`reject`; they differ only in how a line is
-fitted to the points kept (an SVD for one run, a power iteration for many)
-and how distances to it are taken, which each passes in.
+The pipeline (:func:`orthod.estimate.batch.analyze_batch`) runs :func:`reject`
+for B trials at once, the single analysis as a batch of one;
+:func:`orthod.estimate.lines.fit_with_rejection` is the one-line form. The
+lines it fits to the points kept and the distances it takes to them are
+passed in (:func:`orthod.estimate.lines.tls` and
+:func:`~orthod.estimate.lines.distances`, with the single run's exact
+arithmetic or the batch's vectorised one).
 
 The rule, for each trial (points (N, 3) mm in Q-UVW, travel (N,) mm):
 
@@ -75,13 +77,13 @@ def masked_median(x: np.ndarray, w: np.ndarray) -> np.ndarray:
     m = w.sum(axis=-1)
     lo = np.take_along_axis(s, ((m - 1) // 2)[:, None], axis=-1)[:, 0]
     hi = np.take_along_axis(s, (m // 2)[:, None], axis=-1)[:, 0]
-    return 0.5 * (lo + hi)
+    return np.asarray(0.5 * (lo + hi))
 
 
 def robust_rms(d: np.ndarray, w: np.ndarray) -> np.ndarray:
     """s = √(median(d²)/ln 2) over the kept points: the RMS point-to-line
     distance, exact for Gaussian noise (d² is then s²/2·χ²₂, median s²·ln 2)."""
-    return np.sqrt(masked_median(d * d, w) / math.log(2.0))
+    return np.asarray(np.sqrt(masked_median(d * d, w) / math.log(2.0)))
 
 
 def squared_distances(p: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -90,7 +92,7 @@ def squared_distances(p: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray
     rel = p - c[:, None, :]
     along = np.matmul(rel, d[..., None])[..., 0]
     with np.errstate(over="ignore", invalid="ignore"):
-        return np.einsum("bnk,bnk->bn", rel, rel) - along * along
+        return np.asarray(np.einsum("bnk,bnk->bn", rel, rel) - along * along)
 
 
 def _median_axis1(x: np.ndarray) -> np.ndarray:
@@ -100,7 +102,7 @@ def _median_axis1(x: np.ndarray) -> np.ndarray:
     if m % 2:
         return np.partition(x, m // 2, axis=1)[:, m // 2]
     part = np.partition(x, (m // 2 - 1, m // 2), axis=1)
-    return 0.5 * (part[:, m // 2 - 1] + part[:, m // 2])
+    return np.asarray(0.5 * (part[:, m // 2 - 1] + part[:, m // 2]))
 
 
 def robust_start(p: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -173,7 +175,9 @@ def reject(
         part = np.partition(d2, half, axis=-1)  # (nan sorts last, like inf)
         med = 0.5 * (part[:, half[0]] + part[:, half[1]])
         # (a point on the line can come out at −1e-20 mm²: rounding, not a distance)
-        return k * np.maximum(np.sqrt(np.maximum(med, 0.0) / math.log(2.0)), resolution_mm)
+        return np.asarray(
+            k * np.maximum(np.sqrt(np.maximum(med, 0.0) / math.log(2.0)), resolution_mm)
+        )
 
     rows = np.zeros(0, dtype=int)
     if budget > 0:
