@@ -20,14 +20,14 @@ from drivers.errors import DeviceError, SensorOutOfRange
 from orthod.campaign.bench_access import open_bench
 from orthod.campaign.check import check_campaign
 from orthod.campaign.looks import SequentialLooks
+from orthod.campaign.nominal import nominal_bench, range_problems
 from orthod.campaign.plan import (
     Plan,
     check_resolvable,
-    check_sensor_ranges,
-    plan_problems_error,
     sensor_half_ranges_mm,
     work_centre,
 )
+from orthod.campaign.problems import Problem, messages, problems_error
 from orthod.campaign.reanalysis import (
     APPLIED_FILE,
     CAMPAIGN_FILE,
@@ -93,7 +93,7 @@ def plan_or_raise(loaded: LoadedCampaign, compensation: Compensation | None = No
     # a measurement (not a simulation study) needs lines the sensors can resolve
     plan.problems.extend(check_resolvable(loaded.campaign, loaded.bench))
     if plan.problems:
-        raise plan_problems_error(
+        raise problems_error(
             loaded, plan.problems, "the campaign cannot run as planned; nothing was moved"
         )
     return plan
@@ -160,10 +160,11 @@ def resumed_compensation(resume_dir: Path, given: Compensation | None) -> Compen
 
 def _preflight_hardware(
     bench: Bench, bench_cfg: BenchConfig, plan: Plan, store: RunStore
-) -> list[str]:
+) -> list[Problem]:
     """Predict every point's sensor readings from a first reading at the first point.
 
-    Nominal geometry: sensor a follows x, b y, c z, one mm per mm, each
+    The bench's nominal geometry (:mod:`orthod.campaign.nominal`) with its zero
+    found from that reading: sensor a follows x, b y, c z, one mm per mm, each
     reading growing as the stage moves + (the bench file's per-channel
     ``sign`` makes it so; it is also what keeps Q-UVW right-handed). The
     real readings are still checked at every point: a sensor that leaves
@@ -174,15 +175,10 @@ def _preflight_hardware(
     first = plan.trajectories[0].points[0]
     bench.stage.move_to(first.target)
     r0 = bench.sensors.read()
-    base = np.array([r0["a"], r0["b"], r0["c"]])
-    p0 = np.asarray(first.target)
-    store.event("preflight_reading", readings_mm=base.tolist(), at_mm=list(first.target))
-    half = min(sensor_half_ranges_mm(bench_cfg).values())
-
-    def predict(q: tuple[float, float, float]) -> np.ndarray:
-        return base + (np.asarray(q) - p0)
-
-    return check_sensor_ranges(plan, predict, half)
+    base = [r0["a"], r0["b"], r0["c"]]
+    store.event("preflight_reading", readings_mm=base, at_mm=list(first.target))
+    nominal = nominal_bench(bench_cfg, centre_mm=work_centre(plan)).zeroed_at(first.target, base)
+    return range_problems(plan, nominal)
 
 
 def _run_meta(resolved: dict, loaded: LoadedCampaign, store: RunStore) -> dict:
@@ -281,18 +277,21 @@ def _prepare_hardware(
             limits = limits_of_stage(bench.stage)
             problems, warnings = check_stage_limits(loaded.campaign, plan, loaded.bench, limits)
             for warning in warnings:
-                store.event("warning", message=warning)
+                store.event("warning", message=warning.message)
             if problems:
-                store.event("stop", status="failed", reason="; ".join(problems))
+                texts = messages(problems)
+                store.event("stop", status="failed", reason="; ".join(texts))
                 raise UserInputError(
                     f"{loaded.path}: the controller cannot run this campaign; nothing "
-                    "was moved:\n  " + "\n  ".join(problems)
+                    "was moved:\n  " + "\n  ".join(texts)
                 )
         if first_run:
             problems = _preflight_hardware(bench, loaded.bench, plan, store)
             if problems:
                 store.event("stop", status="failed", reason="sensor range check failed")
-                raise UserInputError("sensor range check failed:\n  " + "\n  ".join(problems))
+                raise UserInputError(
+                    "sensor range check failed:\n  " + "\n  ".join(messages(problems))
+                )
     except SensorOutOfRange as exc:
         if control.aborted:
             _stop_stage(bench, store)
@@ -477,7 +476,7 @@ def execute(
             **start_event_fields(loaded.path, loaded.bench_path),
         )
         for warning in plan.warnings:
-            store.event("warning", message=warning)
+            store.event("warning", message=warning.message)
         if loaded.bench.sim is None:
             ended = _prepare_hardware(bench, loaded, plan, store, control, first_run=not done)
             if ended is not None:
