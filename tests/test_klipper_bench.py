@@ -314,8 +314,43 @@ def test_daemon_applies_a_runs_compensation_with_its_token(
             assert again["before"] == pytest.approx(f.as_dict(), abs=1e-9)
             r = c.post("/v1/stage/compensation", json={"run": "nope"}, headers=auth)
             assert r.status_code == 422
+
+            # the verification run through the firmware's correction, submitted to the
+            # daemon as `orthod run --compensation firmware` runs it
+            submission = _small_campaign("verify") | {"compensation": "firmware"}
+            r = c.post("/v1/runs", json=submission, headers=auth)
+            assert r.status_code == 202, r.text
+            verify = r.json()["id"]
+            state = _wait_ended(c, verify, auth)
+            assert state == "completed", c.get(f"/v1/runs/{verify}", headers=auth).text
+            res = c.get(f"/v1/runs/{verify}/results", headers=auth).json()
+            assert res["compensation_applied"]["firmware"] == pytest.approx(f.as_dict(), abs=1e-9)
+            assert res["compensation_applied"]["run"] == run.name
     finally:
         wire.stop()
+
+
+def _small_campaign(name: str) -> dict[str, Any]:
+    """The demo campaign cut to 3 points a line and 2 samples a point, settle 0 (the
+    wire sim settles at once): what it tests is the route, not the numbers."""
+    doc: dict[str, Any] = yaml.safe_load((ROOT / "configs" / "campaign-demo.yaml").read_text())
+    doc["name"] = name
+    del doc["bench"]  # the daemon's own bench
+    for traj in doc["trajectories"]:
+        traj["points"] = 3
+    doc["acquisition"]["settle_s"] = 0.0
+    doc["acquisition"]["samples_per_point"] = 2
+    return doc
+
+
+def _wait_ended(c: Any, run_id: str, headers: dict[str, str], timeout_s: float = 120.0) -> str:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        state = str(c.get(f"/v1/runs/{run_id}", headers=headers).json()["state"])
+        if state in ("completed", "failed", "aborted"):
+            return state
+        time.sleep(0.1)
+    raise AssertionError(f"run {run_id} did not end within {timeout_s} s")
 
 
 def test_daemon_on_a_bench_that_cannot_hold_it_answers_422(
@@ -333,3 +368,9 @@ def test_daemon_on_a_bench_that_cannot_hold_it_answers_422(
         r = c.post("/v1/stage/compensation", json={"run": run.name})
         assert r.status_code == 422
         assert "orthod compensate" in r.json()["detail"]
+        # nor can a verification run go through a correction the controller lacks
+        submission = _small_campaign("verify") | {"compensation": "firmware"}
+        r = c.post("/v1/runs", json=submission)
+        assert r.status_code == 422, r.text
+        assert "no skew correction in force" in r.json()["detail"]
+        assert c.get("/v1/status").json()["state"] == "idle"

@@ -628,7 +628,7 @@ def firmware_in_force(loaded: LoadedCampaign, runs_dir: Path | None = None) -> F
     (default the campaign's output) is searched for the run the factors came
     from (:func:`orthod.machine.firmware.measured_run_of`).
     """
-    from orthod.machine.firmware import measured_run_of
+    from orthod.machine.firmware import verification_skew
 
     lock = lock_bench(loaded.bench.name, bench_keys(loaded.bench, loaded.bench_path, loaded.path))
     try:
@@ -653,9 +653,8 @@ def firmware_in_force(loaded: LoadedCampaign, runs_dir: Path | None = None) -> F
             f"--compensation firmware: the {controller} of bench {loaded.bench.name!r} has no "
             "skew correction in force; put a run's there first: orthod apply RUN_DIR BENCH.yaml"
         )
-    skew = FirmwareSkew(held.factors(), profile=held.profile, clear_hint=held.clear_hint)
     where = runs_dir if runs_dir is not None else Path(loaded.campaign.output.dir)
-    return FirmwareSkew(skew.factors, profile=skew.profile, run=measured_run_of(skew, where))
+    return verification_skew(held, where)
 
 
 def firmware_refusal(stage: Stage, compensation: Compensation | None) -> str:

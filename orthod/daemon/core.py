@@ -27,11 +27,11 @@ from typing import Any
 
 import yaml
 
-from drivers.base import Bench
+from drivers.base import Bench, FirmwareCompensation
 from drivers.errors import DeviceError
 from orthod.campaign import bench_access
 from orthod.campaign.reanalysis import same_campaign
-from orthod.campaign.runner import build_report_safely, execute, plan_or_raise
+from orthod.campaign.runner import Compensation, build_report_safely, execute, plan_or_raise
 from orthod.campaign.sequencer import Progress, RunControl
 from orthod.config import (
     BenchConfig,
@@ -39,7 +39,15 @@ from orthod.config import (
     campaign_from_data,
     resolved_campaign_dict,
 )
-from orthod.daemon.errors import Conflict, InsufficientStorage, Invalid, NotFound, Unavailable
+from orthod.daemon.errors import (
+    Conflict,
+    DaemonError,
+    HardwareFailed,
+    InsufficientStorage,
+    Invalid,
+    NotFound,
+    Unavailable,
+)
 from orthod.daemon.feed import EventFeed
 from orthod.daemon.intake import validate_submission
 from orthod.daemon.moves import MovePlan, move_closed_loop, plan_move
@@ -47,12 +55,16 @@ from orthod.daemon.runs import RunRecord, count_sample_rows, created_from_dir_na
 from orthod.daemon.worker import BenchWorker
 from orthod.errors import ConfigError, RunFailed, StorageError, UserInputError
 from orthod.locks import BenchLock
-from orthod.machine.firmware import apply_to_controller
+from orthod.machine.firmware import FirmwareSkew, apply_to_controller, verification_skew
 from orthod.machine.transform import RunCompensation, load_compensation
 from orthod.store import atomic_write_text, campaign_text, new_run_dir, storage_error
 from orthod.yamlio import load_yaml
 
 log = logging.getLogger("orthod.daemon")
+
+#: bound on reading the controller's skew correction for a submission, s (the
+#: worker is idle then: a submission during a run is refused before it)
+FIRMWARE_READ_TIMEOUT_S = 60.0
 
 
 @dataclass
@@ -67,7 +79,7 @@ class ActiveRun:
     ignored_bench: bool
     started: bool = False
     finished: threading.Event = field(default_factory=threading.Event)
-    compensation: RunCompensation | None = None  # a verification run's (docs/reference.md §4)
+    compensation: Compensation | None = None  # a verification run's (docs/reference.md §4, §12)
 
 
 def _utc_now() -> str:
@@ -434,7 +446,7 @@ class Daemon:
             raise ValueError(f"bench {self.bench_cfg.name!r} has no stage")
         return travel
 
-    def split_compensation(self, data: Any) -> tuple[Any, RunCompensation | None]:
+    def split_compensation(self, data: Any) -> tuple[Any, Compensation | None]:
         """A submission's campaign, and the run compensation its ``compensation`` key
         names (``POST /v1/runs`` and ``/v1/check``). The key stands beside the
         campaign's (not a campaign key): a verification run through that run's C,
@@ -444,8 +456,47 @@ class Daemon:
         run_id = data["compensation"]
         data = {k: v for k, v in data.items() if k != "compensation"}
         if not isinstance(run_id, str) or not run_id:
-            raise Invalid("compensation: expected the id of a run", field="compensation")
+            raise Invalid(
+                "compensation: expected the id of a run, or firmware", field="compensation"
+            )
+        if run_id == "firmware":
+            return data, self.firmware_skew()
         return data, self.compensation(run_id)
+
+    def firmware_skew(self) -> FirmwareSkew:
+        """The skew correction the daemon's controller holds, for a verification run
+        through it (a submission's ``compensation: firmware``, as ``orthod run
+        --compensation firmware``); 422 when it holds none.
+
+        Read on the bench worker, the hardware's one owner; nothing moves. The
+        runner reads it again at the run's start and refuses the run if it changed.
+        """
+        what = "reading the controller's skew correction"
+        self._hardware_request(what)
+
+        def job(bench: Bench) -> tuple[FirmwareCompensation | None, str]:
+            if bench.stage is None:
+                raise Invalid(
+                    "compensation: firmware: the daemon's bench has no stage", field="compensation"
+                )
+            return bench.stage.firmware_compensation(), bench.stage.controller_name
+
+        try:
+            held, controller = self._track(self.worker.submit(job)).result(FIRMWARE_READ_TIMEOUT_S)
+        except DaemonError:
+            raise
+        except TimeoutError:
+            raise HardwareFailed(f"{what}: no answer from the bench worker") from None
+        except Exception as exc:
+            raise HardwareFailed(f"{what} failed: {exc}") from None
+        if held is None:
+            raise Invalid(
+                f"compensation: firmware: the {controller} of bench {self.bench_cfg.name!r} "
+                "has no skew correction in force; put a run's there first "
+                "(POST /v1/stage/compensation, or orthod apply)",
+                field="compensation",
+            )
+        return verification_skew(held, self.runs_dir)
 
     def compensation(self, run_id: str) -> RunCompensation:
         """The compensation of a run under --runs-dir (its results.json), or 422."""

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.base import Stage
+from drivers.base import FirmwareCompensation, Stage
 from drivers.errors import CompensationNotHeld
 from orthod.errors import RunFailed, UserInputError
 from orthod.machine.transform import PAIRS, RunCompensation, skew_transform
@@ -105,6 +105,19 @@ def measured_run_of(skew: FirmwareSkew, runs_dir: Path) -> str | None:
         except (OSError, ValueError, KeyError, TypeError):
             continue
     return max(found)[1] if found else None
+
+
+def verification_skew(held: FirmwareCompensation, runs_dir: Path) -> FirmwareSkew:
+    """The compensation of a verification run through the skew ``held`` by the
+    controller (``--compensation firmware``, or a daemon submission's
+    ``compensation: firmware``), with the run in ``runs_dir`` it was measured in."""
+    skew = FirmwareSkew(held.factors(), profile=held.profile, clear_hint=held.clear_hint)
+    return FirmwareSkew(
+        skew.factors,
+        profile=skew.profile,
+        run=measured_run_of(skew, runs_dir),
+        clear_hint=skew.clear_hint,
+    )
 
 
 def from_applied(doc: dict[str, Any]) -> FirmwareSkew | None:
