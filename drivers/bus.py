@@ -125,7 +125,8 @@ def _close_port(ser: Transport) -> None:
         with contextlib.suppress(OSError):
             sock.shutdown(socket.SHUT_RDWR)
         sock.close()
-        ser._socket = None
+        # types-pyserial does not declare the socket:// handler's private _socket
+        ser._socket = None  # type: ignore[attr-defined]
         ser.is_open = False
         return
     ser.close()

@@ -40,9 +40,9 @@ from orthod.estimate.settings import EncoderBudgetConfig as EncoderBudgetConfig
 from orthod.estimate.settings import OutlierConfig as OutlierConfig
 from orthod.estimate.settings import SensorBudgetConfig as SensorBudgetConfig
 from orthod.estimate.settings import UncertaintyConfig as UncertaintyConfig
+from orthod.settings_files import LineMap, validate_file
 from orthod.settings_files import format_loc as format_loc
 from orthod.settings_files import read_yaml as read_yaml
-from orthod.settings_files import validate_file
 from orthod.settings_files import validation_problems as validation_problems
 from sim_backends.config import SimConfig, SimStageConfig
 
@@ -119,7 +119,8 @@ class BenchConfig(_Strict):
         """Take a simulated bench's ``sensors: {sample_period_s}`` aside: it is no
         real sensors section."""
         if not isinstance(data, dict):
-            return handler(data)  # e.g. an instance, already validated
+            validated: BenchConfig = handler(data)  # e.g. an instance, already validated
+            return validated
         sim_sensors = None
         if _period_only(data.get("sensors")):
             if data.get("sim") is None:
@@ -134,7 +135,7 @@ class BenchConfig(_Strict):
                 where = ".".join(str(p) for p in ("sensors", *err["loc"]))
                 raise ValueError(f"{where}: {err['msg']}") from None
             data = {k: v for k, v in data.items() if k != "sensors"}
-        model = handler(data)
+        model: BenchConfig = handler(data)
         model._sim_sensors = sim_sensors
         return model
 
@@ -531,7 +532,7 @@ class LoadedCampaign(BaseModel):
     path: Path
     bench_path: Path | None = None
     #: field path → line in the campaign file (for errors found after validation)
-    lines: dict[tuple, int] = Field(default_factory=dict)
+    lines: LineMap = Field(default_factory=dict)
 
 
 def load_campaign(path: str | Path) -> LoadedCampaign:
@@ -565,7 +566,7 @@ def campaign_from_data(data: Any, source: str = "<request>") -> CampaignConfig:
     return validate_file(CampaignConfig, data, Path(source), {})
 
 
-def resolved_campaign_dict(loaded: LoadedCampaign) -> dict:
+def resolved_campaign_dict(loaded: LoadedCampaign) -> dict[str, Any]:
     """The campaign as run, with its bench inlined (for the run directory)."""
     data = loaded.campaign.model_dump(mode="json", exclude_none=True)
     if loaded.bench is not None:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import types
 from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union, get_args, get_origin
+from typing import Annotated, Any, Literal, TypeVar, Union, get_args, get_origin
 
 import yaml
 from pydantic import BaseModel, ValidationError
@@ -21,8 +21,17 @@ from orthod.errors import ConfigError
 from orthod.safe_read import UnreadableFile, read_text
 from orthod.yamlio import YamlRefused, load_yaml
 
+#: a field's key path in its file: mapping keys and list indices
+FieldPath = tuple[str | int, ...]
+#: field path → 1-based line of its key (or item) in the file
+LineMap = dict[FieldPath, int]
+#: the problems a ConfigError prints: (field path text, line, reason)
+Problem = tuple[str, int | None, str]
 
-def _line_map(node: yaml.Node, path: tuple = (), out: dict | None = None) -> dict:
+M = TypeVar("M", bound=BaseModel)
+
+
+def _line_map(node: yaml.Node, path: FieldPath = (), out: LineMap | None = None) -> LineMap:
     """Field path → 1-based line of its key (or item) in the YAML text."""
     out = {} if out is None else out
     if isinstance(node, yaml.MappingNode):
@@ -38,7 +47,7 @@ def _line_map(node: yaml.Node, path: tuple = (), out: dict | None = None) -> dic
     return out
 
 
-def read_yaml(path: Path) -> tuple[Any, dict]:
+def read_yaml(path: Path) -> tuple[Any, LineMap]:
     """Parse a YAML file; returns (data, line map). Errors name the file and line."""
     try:
         # bounded: a FIFO, a device or a huge file is refused before it is read
@@ -60,14 +69,14 @@ def read_yaml(path: Path) -> tuple[Any, dict]:
     return data, (_line_map(node) if node is not None else {})
 
 
-def format_loc(loc: tuple, data: Any) -> tuple[tuple, str]:
+def format_loc(loc: FieldPath, data: Any) -> tuple[FieldPath, str]:
     """Turn a pydantic error location into the path of the field in the data.
 
     Pydantic puts labels into locations that are not keys of the file: the
     tag of a tagged union (the section's ``driver``) and validator names.
     Walking the data alongside tells them apart.
     """
-    path: list = []
+    path: list[str | int] = []
     cur = data
     for part in loc:
         if isinstance(cur, dict) and part not in cur and part == cur.get("driver"):
@@ -92,16 +101,16 @@ def format_loc(loc: tuple, data: Any) -> tuple[tuple, str]:
 
 
 def validation_problems(
-    exc: ValidationError, data: Any, lines: dict, prefix: tuple = ()
-) -> list[tuple[str, int | None, str]]:
+    exc: ValidationError, data: Any, lines: LineMap, prefix: FieldPath = ()
+) -> list[Problem]:
     """A pydantic error as (field path, line, reason) problems for a ConfigError.
 
     ``prefix``: the key path of ``data`` in its file (a section validated alone).
     Reasons in the file's terms: "unknown key", "unknown driver …", a union
     field's alternatives joined into one message.
     """
-    problems: list[tuple[str, int | None, str]] = []
-    prev_loc: dict[int, tuple] = {}
+    problems: list[Problem] = []
+    prev_loc: dict[int, FieldPath] = {}
     for err in exc.errors():
         path, text = format_loc(tuple(err["loc"]), data)
         line = None
@@ -135,7 +144,7 @@ def validation_problems(
     return problems
 
 
-def _is_union(loc: tuple) -> bool:
+def _is_union(loc: FieldPath) -> bool:
     return any(isinstance(p, str) and ("[" in p or p.startswith("literal")) for p in loc)
 
 
@@ -245,12 +254,10 @@ def line_of(lines: Mapping[tuple[Any, ...], int], path: tuple[Any, ...]) -> int 
     return next((lines[path[:n]] for n in range(len(path), 0, -1) if path[:n] in lines), None)
 
 
-def nul_problems(
-    data: Any, lines: dict, prefix: tuple[Any, ...] = ()
-) -> list[tuple[str, int | None, str]]:
+def nul_problems(data: Any, lines: LineMap, prefix: tuple[Any, ...] = ()) -> list[Problem]:
     """(field path, line, reason) for every text value holding a NUL character:
     no name, path or port of orthod's files can (the system refuses such paths)."""
-    out: list[tuple[str, int | None, str]] = []
+    out: list[Problem] = []
 
     def walk(value: Any, path: tuple[Any, ...]) -> None:
         if isinstance(value, str):
@@ -269,11 +276,11 @@ def nul_problems(
 
 
 def bool_problems(
-    model: type[BaseModel], data: Any, lines: dict, prefix: tuple[Any, ...] = ()
-) -> list[tuple[str, int | None, str]]:
+    model: type[BaseModel], data: Any, lines: LineMap, prefix: tuple[Any, ...] = ()
+) -> list[Problem]:
     """(field path, line, reason) for every boolean given where ``model`` wants a number
     or a word: ``samples_per_point: on`` is refused, not read as 1."""
-    problems: list[tuple[str, int | None, str]] = []
+    problems: list[Problem] = []
     for path in _bools_as_numbers(model, data, ()):
         full = (*prefix, *path)
         problems.append(
@@ -287,7 +294,7 @@ def bool_problems(
     return problems
 
 
-def validate_file(model: type[BaseModel], data: Any, path: Path, lines: dict) -> Any:
+def validate_file(model: type[M], data: Any, path: Path, lines: LineMap) -> M:
     """``data`` (a file's top level) validated as ``model``; problems as one ConfigError."""
     if data is None:
         data = {}
@@ -297,8 +304,8 @@ def validate_file(model: type[BaseModel], data: Any, path: Path, lines: dict) ->
 
 
 def validate_section(
-    model: type[BaseModel], data: Any, path: Path, lines: dict, prefix: tuple[Any, ...] = ()
-) -> Any:
+    model: type[M], data: Any, path: Path, lines: LineMap, prefix: tuple[Any, ...] = ()
+) -> M:
     """``data`` (the part of a file at key path ``prefix``) validated as ``model``:
     booleans standing for numbers refused first, then pydantic's problems."""
     refused = nul_problems(data, lines, prefix) + bool_problems(model, data, lines, prefix)

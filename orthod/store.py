@@ -184,11 +184,11 @@ class RunStore:
         self._samples: io.TextIOWrapper | None = None
         self._events: io.TextIOWrapper | None = None
         self._events_dirty = False
-        self.listeners: list = []  # callables(event dict), e.g. the daemon's SSE feed
+        self.listeners: list[Callable[[dict[str, Any]], None]] = []  # e.g. the daemon's SSE feed
         self._lock: FileLock | None = None
 
     @classmethod
-    def create(cls, output_dir: Path, name: str, campaign: dict) -> RunStore:
+    def create(cls, output_dir: Path, name: str, campaign: dict[str, Any]) -> RunStore:
         try:
             store = cls(new_run_dir(output_dir, name))
             atomic_write_text(store.path / "campaign.yaml", campaign_text(campaign))
@@ -238,7 +238,7 @@ class RunStore:
         except OSError as exc:
             raise storage_error(exc, self.samples_path) from None
 
-    def event(self, kind: str, *, durable: bool = True, **fields: Any) -> dict:
+    def event(self, kind: str, *, durable: bool = True, **fields: Any) -> dict[str, Any]:
         """Append one event. ``durable=False`` (events inside a point, such as
         corrections) defers the fsync to the point's completion."""
         assert self._events is not None
@@ -270,7 +270,7 @@ class RunStore:
             except Exception:  # never let a listener stop acquisition
                 pass
 
-    def write_results(self, results: dict) -> None:
+    def write_results(self, results: dict[str, Any]) -> None:
         try:
             atomic_write_text(self.results_path, dumps_json(results, indent=2) + "\n")
         except OSError as exc:

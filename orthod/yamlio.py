@@ -58,7 +58,8 @@ class StrictLoader(yaml.SafeLoader):
         if self.check_event(yaml.AliasEvent):
             self.aliases += 1
             if self.aliases > MAX_ALIASES:
-                mark = self.peek_event().start_mark
+                # types-PyYAML leaves Parser.peek_event unannotated (it returns an Event)
+                mark = self.peek_event().start_mark  # type: ignore[no-untyped-call]
                 raise YamlRefused(f"more than {MAX_ALIASES} aliases in one document", mark)
         return super().compose_node(parent, index)
 

@@ -109,7 +109,7 @@ def tilted(nominal: np.ndarray, tilt_deg: np.ndarray) -> np.ndarray:
     p2 = np.cross(nominal, p1)
     t = np.radians(np.asarray(tilt_deg, dtype=float))
     v = nominal + np.tan(t[..., :1]) * p1 + np.tan(t[..., 1:2]) * p2
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.asarray(v / np.linalg.norm(v, axis=-1, keepdims=True))
 
 
 def _tilt(nominal: np.ndarray, tilt_deg: tuple[float, float]) -> np.ndarray:
@@ -307,7 +307,7 @@ class BenchModel:
                     math.sin(2 * math.pi * s / period + ph[0]) * p1
                     + math.sin(2 * math.pi * s / (0.6 * period) + ph[1]) * p2
                 )
-        return d
+        return np.asarray(d)
 
     # -- sensors -------------------------------------------------------------
     def true_readings_mm(self, q: np.ndarray | None = None) -> np.ndarray:

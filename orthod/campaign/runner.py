@@ -103,7 +103,7 @@ def plan_or_raise(loaded: LoadedCampaign, compensation: Compensation | None = No
 Compensation = RunCompensation | FirmwareSkew
 
 
-def compensation_applied(comp: Compensation) -> dict:
+def compensation_applied(comp: Compensation) -> dict[str, Any]:
     """results.json's record of a verification run's compensation (docs/reference.md §4, §12)."""
     if isinstance(comp, FirmwareSkew):
         return comp.applied()
@@ -180,12 +180,12 @@ def _preflight_hardware(
     half = min(sensor_half_ranges_mm(bench_cfg).values())
 
     def predict(q: tuple[float, float, float]) -> np.ndarray:
-        return base + (np.asarray(q) - p0)
+        return np.asarray(base + (np.asarray(q) - p0))
 
     return check_sensor_ranges(plan, predict, half)
 
 
-def _run_meta(resolved: dict, loaded: LoadedCampaign, store: RunStore) -> dict:
+def _run_meta(resolved: dict[str, Any], loaded: LoadedCampaign, store: RunStore) -> dict[str, Any]:
     """results.json ``meta``: versions, file hashes, devices, conditions, start and end."""
     started = next(
         (ev.get("t") for ev in read_events(store.events_path) if ev.get("event") == "start"),

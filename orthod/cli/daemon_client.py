@@ -162,7 +162,7 @@ def _follow(client: DaemonClient, run_id: str) -> str:
         if code != 200:
             raise _refused(code, rec, f"run {run_id}")
         if rec["state"] in FINAL_EXIT:
-            return rec["state"]
+            return str(rec["state"])
         time.sleep(0.5)
 
 

@@ -10,7 +10,9 @@ from __future__ import annotations
 import json
 import signal
 import sys
+from collections.abc import Callable, Iterable
 from pathlib import Path
+from types import FrameType
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
@@ -19,6 +21,9 @@ from typer.core import TyperGroup
 from orthod.errors import OrthodError, UserInputError
 
 if TYPE_CHECKING:
+    from pydantic import BaseModel
+
+    from orthod.campaign.sequencer import Progress
     from orthod.estimate.results import Results
 
 # Sub-commands that live in their own modules, imported only when one is run
@@ -160,7 +165,7 @@ class ProgressBar:
         self.tty = sys.stderr.isatty()
         self._last_pct = -1
 
-    def __call__(self, p) -> None:  # p: orthod.campaign.sequencer.Progress
+    def __call__(self, p: Progress) -> None:
         pct = int(100 * p.done / max(p.total, 1))
         eta = int(p.eta_s)
         text = (
@@ -217,23 +222,23 @@ def run(
         comp = load_compensation(compensation)
     control = RunControl()
 
-    def on_interrupt(signum, frame):
+    def on_interrupt(signum: int, frame: FrameType | None) -> None:
         # recorded as what it was: a SIGTERM from a supervisor is not a Ctrl-C
         control.abort(
             "interrupted (Ctrl-C)" if signum == signal.SIGINT else "interrupted (SIGTERM)"
         )
 
-    def on_pause(signum, frame):
+    def on_pause(signum: int, frame: FrameType | None) -> None:
         if not control.paused:
             control.pause()
             err("\npausing after this point (Ctrl-Z again or SIGUSR2 resumes, Ctrl-C stops)")
 
-    def on_resume(signum, frame):
+    def on_resume(signum: int, frame: FrameType | None) -> None:
         if control.paused:
             control.resume()
             err("\nresuming")
 
-    def on_toggle(signum, frame):
+    def on_toggle(signum: int, frame: FrameType | None) -> None:
         # Ctrl-Z must not freeze the process mid-move: it pauses between points.
         (on_resume if control.paused else on_pause)(signum, frame)
 
@@ -376,7 +381,7 @@ def check(campaign: Annotated[Path, typer.Argument(help="campaign YAML file")]) 
     typer.echo("  every point is within travel and sensor range")
 
 
-def _fmt(v) -> str:
+def _fmt(v: Iterable[float]) -> str:
     return "(" + ", ".join(f"{c:.3f}" for c in v) + ")"
 
 
@@ -393,7 +398,7 @@ def schema(
         typer.echo(json.dumps(results_schema(), indent=2))
         return
 
-    models = {
+    models: dict[str, Callable[[], type[BaseModel]]] = {
         "campaign": lambda: config.CampaignConfig,
         "bench": lambda: config.BenchConfig,
         "analysis": lambda: config.AnalysisConfig,
@@ -405,7 +410,7 @@ def schema(
     typer.echo(json.dumps(models[kind]().model_json_schema(by_alias=True), indent=2))
 
 
-def _study_model():
+def _study_model() -> type[BaseModel]:
     from orthod.study.sensitivity import StudyFile
 
     return StudyFile

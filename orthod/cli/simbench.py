@@ -57,7 +57,8 @@ def simbench(
     ),
 ) -> None:
     """Serve a simulated bench's devices over their real protocols on 127.0.0.1."""
-    from sim_backends.wire.bench import WireBench, WireOptions, wire_controller
+    from sim_backends.wire.bench import WireBench, wire_controller
+    from sim_backends.wire.serving import WireOptions
 
     parent = write_bench.parent
     if not parent.is_dir():

@@ -4,18 +4,18 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
 from orthod.errors import OrthodError
 
 
-def _fmt3(d: dict) -> str:
+def _fmt3(d: dict[str, float]) -> str:
     return "  ".join(f"{k} {v:+.4f}" for k, v in d.items())
 
 
-def format_sensitivity(result: dict) -> str:
+def format_sensitivity(result: dict[str, Any]) -> str:
     rows = []
     for c in result["cases"]:
         rows.append(f"case {c['name']}")
@@ -32,7 +32,7 @@ def format_sensitivity(result: dict) -> str:
     return "\n".join(rows)
 
 
-def format_monte_carlo(result: dict) -> str:
+def format_monte_carlo(result: dict[str, Any]) -> str:
     rows = [
         f"{result['campaigns']} simulated campaigns; errors = estimate − truth, deg; "
         f"coverage of ±U (k = {result['k']:g})",

@@ -22,8 +22,9 @@ import asyncio
 import hmac
 import json
 from collections.abc import AsyncIterator, Callable, Sequence
+from concurrent.futures import Future
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 from fastapi import Depends, FastAPI, HTTPException, Request
 from fastapi.responses import JSONResponse, Response, StreamingResponse
@@ -172,7 +173,10 @@ def _guard(token: str) -> Callable[..., None]:
     return check
 
 
-async def _await(fut: Any, what: str) -> Any:
+T = TypeVar("T")
+
+
+async def _await(fut: Future[T], what: str) -> T:
     try:
         return await asyncio.wait_for(asyncio.wrap_future(fut), HARDWARE_TIMEOUT_S)
     except TimeoutError:

@@ -308,7 +308,7 @@ class Daemon:
         rec = active.record
         feed = active.feed
 
-        def listener(event: dict) -> None:
+        def listener(event: dict[str, Any]) -> None:
             kind = str(event.get("event", "event"))
             if kind == "sample":
                 with self._lock:

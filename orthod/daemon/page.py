@@ -32,14 +32,15 @@ import asyncio
 import json
 import re
 import threading
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Sequence
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from fastapi import FastAPI, HTTPException, Query, Request
+from fastapi import FastAPI, HTTPException, Query, Request, params
 from fastapi.responses import Response, StreamingResponse
+from starlette.types import Message, Receive, Scope, Send
 
 from drivers.base import AXES
 from orthod.campaign.live import CENTRED_FRACTION, NEAR_LIMIT_FRACTION, sensor_ranges
@@ -77,12 +78,12 @@ class NoStore:
     def __init__(self, app: Callable[..., Awaitable[None]]) -> None:
         self.app = app
 
-    async def __call__(self, scope: dict, receive: Callable, send: Callable) -> None:
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
 
-        async def send_no_store(message: dict) -> None:
+        async def send_no_store(message: Message) -> None:
             if message["type"] == "http.response.start":
                 headers = [
                     (k, v)
@@ -404,8 +405,8 @@ def add_page(
     app: FastAPI,
     daemon: Daemon,
     *,
-    read_auth: list,
-    write_auth: list,
+    read_auth: Sequence[params.Depends],
+    write_auth: Sequence[params.Depends],
     campaigns_dir: Path | None = None,
 ) -> None:
     """Register the page and its calls on the daemon's app (see module doc)."""

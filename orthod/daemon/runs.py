@@ -48,7 +48,7 @@ class RunRecord:
             out["may_end_early"] = True
         return out
 
-    def to_json(self) -> dict:
+    def to_json(self) -> dict[str, Any]:
         """The docs/reference.md §8 run object (plus ``reason`` for failed and aborted runs)."""
         return {
             "id": self.id,
@@ -79,7 +79,7 @@ def count_sample_rows(samples_csv: Path) -> int:
     return max(data.count(b"\n") - 1, 0)
 
 
-def planned_points(campaign: dict) -> int:
+def planned_points(campaign: dict[str, Any]) -> int:
     """Total points of a campaign mapping (its trajectories' ``points`` or ``positions_mm``)."""
     try:
         return sum(trajectory_point_count(t) for t in campaign["trajectories"])
@@ -89,7 +89,7 @@ def planned_points(campaign: dict) -> int:
 
 def final_state(run_dir: Path) -> tuple[RunState, str]:
     """(state, reason) of a run that is not active in this daemon, from its files."""
-    stop: dict | None = None
+    stop: dict[str, Any] | None = None
     for ev in read_events(run_dir / "events.jsonl"):
         kind = ev.get("event")
         if kind in ("start", "resume_run"):
@@ -138,7 +138,7 @@ def record_from_dir(run_dir: Path) -> RunRecord | None:
     )
 
 
-def ends_when_decided(campaign: dict) -> bool:
+def ends_when_decided(campaign: dict[str, Any]) -> bool:
     """Whether a run's campaign.yaml says ``acquisition.until: decided``."""
     acq = campaign.get("acquisition")
     return isinstance(acq, dict) and acq.get("until") == "decided"

@@ -28,7 +28,7 @@ def included_angle_rad(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     Any leading batch axes broadcast; the directions need not be unit.
     """
     cross = np.linalg.norm(np.cross(a, b), axis=-1)
-    return np.arctan2(cross, np.sum(np.asarray(a) * np.asarray(b), axis=-1))
+    return np.asarray(np.arctan2(cross, np.sum(np.asarray(a) * np.asarray(b), axis=-1)))
 
 
 def included_angle_deg(a: np.ndarray, b: np.ndarray) -> float:

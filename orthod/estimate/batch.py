@@ -47,7 +47,7 @@ class BatchFits:
         (what the residual scatter's expectation (n − 2)·PΣP counts)."""
         if self.drift is None:
             return self.n_used
-        return self.n_used - self.drift.extra_parameters()[None, :]
+        return np.asarray(self.n_used - self.drift.extra_parameters()[None, :])
 
 
 def angles_between(d: np.ndarray) -> np.ndarray:
@@ -89,7 +89,7 @@ def distances(p: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
     along = np.matmul(rel, d[..., None])[..., 0]
     with np.errstate(over="ignore", invalid="ignore"):
         d2 = np.sum(rel * rel, axis=-1) - along * along
-    return np.sqrt(np.maximum(d2, 0.0))
+    return np.asarray(np.sqrt(np.maximum(d2, 0.0)))
 
 
 def reject(

@@ -41,7 +41,7 @@ class ScaleCalibration:
 
     def correct(self, readings: np.ndarray) -> np.ndarray:
         """Readings (…, 3) mm divided by their sensor's factor."""
-        return np.asarray(readings, dtype=float) / self.factors
+        return np.asarray(np.asarray(readings, dtype=float) / self.factors)
 
     def tilt_deg(self) -> dict[str, float]:
         """The tilt arccos(1/k) each factor implies, deg, only where k ≥ 1."""

@@ -31,7 +31,7 @@ class Compensation:
 
     def command_for(self, target_xgh: np.ndarray) -> np.ndarray:
         """Stage displacement (mm along each axis) that reaches target_xgh (mm)."""
-        return self.matrix @ np.asarray(target_xgh, dtype=float)
+        return np.asarray(self.matrix @ np.asarray(target_xgh, dtype=float))
 
 
 def stage_axes(stage_directions: np.ndarray, slopes: np.ndarray) -> np.ndarray:
@@ -54,7 +54,7 @@ def stage_axes(stage_directions: np.ndarray, slopes: np.ndarray) -> np.ndarray:
     norms = np.linalg.norm(a, axis=0)
     if np.any(norms < 1e-12):
         raise EstimationError("a stage axis shows no motion in the measurement frame")
-    return a / norms
+    return np.asarray(a / norms)
 
 
 def compensation_from_axes(axes: np.ndarray) -> Compensation:

@@ -71,12 +71,12 @@ class DriftFit:
     @property
     def noise_var(self) -> np.ndarray:
         """(B, 3) the regression's own estimate of each sensor's noise variance, mm²."""
-        return self.rss / np.maximum(self.dof, 1.0)[:, None]
+        return np.asarray(self.rss / np.maximum(self.dof, 1.0)[:, None])
 
     def rate_u(self, noise_var: np.ndarray | None = None) -> np.ndarray:
         """(B, 3) standard uncertainty of each drift rate, mm/min (σ_k²/T)."""
         var = self.noise_var if noise_var is None else noise_var
-        return np.sqrt(var / self.info[:, None])
+        return np.asarray(np.sqrt(var / self.info[:, None]))
 
     def reversal_u(self, noise_var: np.ndarray | None = None) -> np.ndarray:
         """(B, J, 3) standard uncertainty of each reversal component, mm."""
@@ -96,7 +96,7 @@ class DriftFit:
         if self.two_pass[j]:
             p = np.broadcast_to(np.asarray(passes, float), points.shape[:2])
             out = out - self.reversal[:, j, None, :] * p[..., None]
-        return out
+        return np.asarray(out)
 
     def extra_parameters(self) -> np.ndarray:
         """(J,) parameters per line beyond a line's own two (for noise degrees of freedom)."""
@@ -219,13 +219,13 @@ def drift_angle_variance(
     min/mm, info (…,) min², noise_var (…, 3) mm². Σ_k σ_k²/T·(Σ_j J_jkp β_j)².
     """
     lever = np.einsum("...jkp,...j->...kp", jac_slopes, beta)
-    return np.einsum("...k,...kp->...p", noise_var / info[..., None], lever**2)
+    return np.asarray(np.einsum("...k,...kp->...p", noise_var / info[..., None], lever**2))
 
 
 def predicted_drift_bias(jac_slopes: np.ndarray, beta: np.ndarray, rate: np.ndarray) -> np.ndarray:
     """(…, P) rad: the bias a drift ``rate`` (…, 3) mm/min puts into each angle when it
     is not removed (first order: each line's slope moves by rate·β_j)."""
-    return np.einsum("...jkp,...j,...k->...p", jac_slopes, beta, rate)
+    return np.asarray(np.einsum("...jkp,...j,...k->...p", jac_slopes, beta, rate))
 
 
 __all__ = [

@@ -32,11 +32,11 @@ class Line:
         perp = rel - np.outer(along, self.direction)
         with np.errstate(over="ignore", invalid="ignore"):
             # a reading of 1e300 (a gross error) is at distance inf, not a warning
-            return np.linalg.norm(perp, axis=1)
+            return np.asarray(np.linalg.norm(perp, axis=1))
 
     def along(self, points: np.ndarray) -> np.ndarray:
         """Coordinate of each point's foot along the line, mm from the centroid."""
-        return (points - self.point) @ self.direction
+        return np.asarray((points - self.point) @ self.direction)
 
 
 @dataclass(frozen=True)

@@ -75,7 +75,7 @@ def masked_median(x: np.ndarray, w: np.ndarray) -> np.ndarray:
     m = w.sum(axis=-1)
     lo = np.take_along_axis(s, ((m - 1) // 2)[:, None], axis=-1)[:, 0]
     hi = np.take_along_axis(s, (m // 2)[:, None], axis=-1)[:, 0]
-    return 0.5 * (lo + hi)
+    return np.asarray(0.5 * (lo + hi))
 
 
 def robust_rms(d: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -90,7 +90,7 @@ def squared_distances(p: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray
     rel = p - c[:, None, :]
     along = np.matmul(rel, d[..., None])[..., 0]
     with np.errstate(over="ignore", invalid="ignore"):
-        return np.einsum("bnk,bnk->bn", rel, rel) - along * along
+        return np.asarray(np.einsum("bnk,bnk->bn", rel, rel) - along * along)
 
 
 def _median_axis1(x: np.ndarray) -> np.ndarray:

@@ -57,9 +57,9 @@ class TrajectorySamples:
         norm = float(np.linalg.norm(span))
         if norm < 1e-12:
             raise EstimationError(f"trajectory {self.name!r}: zero travel (commands do not move)")
-        return span / norm
+        return np.asarray(span / norm)
 
     def travel(self) -> np.ndarray:
         """Distance travelled from the first point along the stage direction, mm."""
         pos = self.stage_positions
-        return (pos - pos[0]) @ self.stage_direction()
+        return np.asarray((pos - pos[0]) @ self.stage_direction())

@@ -140,11 +140,11 @@ class LineDeviations:
 
     @property
     def sigma_mm(self) -> np.ndarray:
-        return np.hypot(self.y1_mm, self.y2_mm)
+        return np.asarray(np.hypot(self.y1_mm, self.y2_mm))
 
     @property
     def eta_deg(self) -> np.ndarray:
-        return np.degrees(np.arctan2(self.y2_mm, self.y1_mm)) % 360.0
+        return np.asarray(np.degrees(np.arctan2(self.y2_mm, self.y1_mm)) % 360.0)
 
 
 def line_deviations(
@@ -222,7 +222,7 @@ def _small_angle_min_zone(t: np.ndarray, y: np.ndarray, iterations: int = 50) ->
 
     def width(b: np.ndarray) -> np.ndarray:
         z = y - b[:, None] * tc
-        return z.max(axis=1) - z.min(axis=1)
+        return np.asarray(z.max(axis=1) - z.min(axis=1))
 
     bound = 2.0 * (y.max(axis=1) - y.min(axis=1)) / span
     lo, hi = -bound, bound
@@ -237,7 +237,7 @@ def _small_angle_min_zone(t: np.ndarray, y: np.ndarray, iterations: int = 50) ->
         x1n = np.where(left, hi - g * (hi - lo), x2)
         x1, x2 = x1n, x2n
         f1, f2 = width(x1), width(x2)
-    return np.minimum(np.minimum(f1, f2), width(np.zeros(len(y))))
+    return np.asarray(np.minimum(np.minimum(f1, f2), width(np.zeros(len(y)))))
 
 
 @lru_cache(maxsize=256)

@@ -94,7 +94,7 @@ def noise_covariance(
 def calibrated_slopes(g: np.ndarray, stage_dirs: np.ndarray, sxx: np.ndarray) -> np.ndarray:
     """Slopes (…, J, 3) divided by the scale factors the calibration would find."""
     k = scale_factors_from_slopes(g, stage_dirs, sxx)
-    return g / k[..., None, :]
+    return np.asarray(g / k[..., None, :])
 
 
 def angles_from_slopes(
@@ -144,7 +144,7 @@ def angle_jacobian(
     gp = g[..., None, :, :] + dg  # (…, 2n, J, 3)
     sx = np.broadcast_to(sxx[..., None, :], (*lead, 2 * n_in, nj))
     ang = angles_from_slopes(gp, stage_dirs, sx, calibrate, scale=dsc, shear=dsh)
-    return (ang[..., :n_in, :] - ang[..., n_in:, :]) / (2 * h)
+    return np.asarray((ang[..., :n_in, :] - ang[..., n_in:, :]) / (2 * h))
 
 
 # Names of the budget components (``uncertainty_budget`` in results.json). A
@@ -181,8 +181,10 @@ class ClosedForm:
 
     def scale_factor_u(self) -> np.ndarray:
         """Standard uncertainty (…, 3) of the scale factors k the calibration finds."""
-        return np.sqrt(
-            np.einsum("...jai,...jab,...jbi->...i", self.k_jac, self.cov_slopes, self.k_jac)
+        return np.asarray(
+            np.sqrt(
+                np.einsum("...jai,...jab,...jbi->...i", self.k_jac, self.cov_slopes, self.k_jac)
+            )
         )
 
 

@@ -73,13 +73,13 @@ class RunCompensation:
         """Stage command(s) o + C·(r − o) for target(s) r in O-XGH (mm; (3,) or (N, 3))."""
         r = np.asarray(target_mm, dtype=float)
         if origin_mm is None:
-            return r @ self.matrix.T
+            return np.asarray(r @ self.matrix.T)
         o = np.asarray(origin_mm, dtype=float)
-        return o + (r - o) @ self.matrix.T
+        return np.asarray(o + (r - o) @ self.matrix.T)
 
     def true_position(self, command_mm: np.ndarray) -> np.ndarray:
         """Where the measured stage puts command(s) q: M·q in O-XGH (mm)."""
-        return np.asarray(command_mm, dtype=float) @ self.axes.T
+        return np.asarray(np.asarray(command_mm, dtype=float) @ self.axes.T)
 
     def axis_angles_deg(self) -> dict[str, float]:
         """Included angles of the stage axes implied by M (deg)."""
@@ -331,7 +331,7 @@ def bench_travel_of_run(
 
 
 def _axis_uncertainties(
-    doc: dict,
+    doc: dict[str, Any],
 ) -> tuple[dict[str, float] | None, dict[str, float] | None, float]:
     """u and U of each stage-axis pair angle, where the run's trajectories run along
     the stage axes (one each); otherwise none (the measured pairs are other lines)."""

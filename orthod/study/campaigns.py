@@ -41,7 +41,7 @@ import numpy as np
 
 from drivers.analog import preset_scale, volts_step
 from drivers.base import AXES, trapezoid_s
-from orthod.campaign.plan import Plan, PlannedTrajectory, read_spacing_s, work_centre
+from orthod.campaign.plan import Plan, PlannedPoint, PlannedTrajectory, read_spacing_s, work_centre
 from orthod.config import CampaignConfig
 from orthod.estimate.batch import angles_between
 from sim_backends.bench import BenchModel, rotation_matrices, tilted
@@ -171,7 +171,7 @@ class _Batch:
         self.pos_dir = np.where(moving, np.sign(travel), self.pos_dir)
 
 
-def _visits(traj: PlannedTrajectory) -> list:
+def _visits(traj: PlannedTrajectory) -> list[tuple[PlannedPoint, int]]:
     """(point, pass) of every target of a trajectory, in the order the stage visits them."""
     return [(p, p.pass_) for p in traj.in_order()]
 

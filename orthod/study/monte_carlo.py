@@ -25,7 +25,7 @@ the coverage falls below its target.
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -336,7 +336,7 @@ def nominal_coverage(k: float) -> float:
     return math.erf(k / math.sqrt(2.0))
 
 
-def summarize(errors: dict[str, np.ndarray], names: list[str]) -> dict:
+def summarize(errors: dict[str, np.ndarray], names: list[str]) -> dict[str, Any]:
     err, u, k = errors["error_deg"], errors["u_deg"], float(errors["k"])
     n = err.shape[0]
     out = {}
@@ -361,7 +361,7 @@ def summarize(errors: dict[str, np.ndarray], names: list[str]) -> dict:
     return out
 
 
-def coverage_warnings(angles: dict, k: float, n: int) -> list[str]:
+def coverage_warnings(angles: dict[str, dict[str, Any]], k: float, n: int) -> list[str]:
     """Pairs whose ±U covers the truth less often than it claims (beyond the study's
     own sampling error): U understates the error there."""
     target = nominal_coverage(k)
@@ -379,7 +379,7 @@ def coverage_warnings(angles: dict, k: float, n: int) -> list[str]:
     return out
 
 
-def _drift_summary(errors: dict[str, np.ndarray], k: float) -> dict:
+def _drift_summary(errors: dict[str, np.ndarray], k: float) -> dict[str, Any]:
     out = {}
     for i, name in enumerate("abc"):
         est, u, tru = (errors[key][:, i] for key in ("drift_est", "drift_u", "drift_true"))
@@ -393,7 +393,7 @@ def _drift_summary(errors: dict[str, np.ndarray], k: float) -> dict:
     return out
 
 
-def run_monte_carlo(study: MonteCarloStudy) -> dict:
+def run_monte_carlo(study: MonteCarloStudy) -> dict[str, Any]:
     names = [t.name for t in study.trajectories]
     errors = campaign_errors(study, study.analysis, study.campaigns, study.seed)
     k = float(study.analysis.uncertainty.k)

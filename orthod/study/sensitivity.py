@@ -40,6 +40,7 @@ from orthod.errors import ConfigError
 from orthod.estimate.analysis import TrajectorySamples, analyze
 from orthod.estimate.angles import pairs
 from orthod.estimate.batch import angles_between
+from orthod.settings_files import LineMap
 from orthod.study.monte_carlo import MonteCarloStudy, campaign_errors, run_monte_carlo, summarize
 from sim_backends.bench import rotation_matrix
 
@@ -65,7 +66,7 @@ class _Strict(BaseModel):
 def _unit_from_angles(angles_deg: Vec3) -> np.ndarray:
     """Unit vector of direction angles (α, β, γ) deg (normalised: printed angles round)."""
     v = np.cos(np.radians(np.asarray(angles_deg, dtype=float)))
-    return v / np.linalg.norm(v)
+    return np.asarray(v / np.linalg.norm(v))
 
 
 def _check_direction_angles(v: Vec3) -> Vec3:
@@ -156,7 +157,7 @@ def _vertices(size: Vec3, p6: np.ndarray, rot: np.ndarray) -> np.ndarray:
         ],
         dtype=float,
     ).T
-    return rel @ rot.T + p6
+    return np.asarray(rel @ rot.T + p6)
 
 
 def _plane_normal(p: np.ndarray, a: int, b: int, c: int) -> np.ndarray:
@@ -197,7 +198,7 @@ def sensitivity_readings(study: SensitivityStudy, case: SensitivityCase) -> dict
     return out
 
 
-def run_sensitivity_case(study: SensitivityStudy, case: SensitivityCase) -> dict:
+def run_sensitivity_case(study: SensitivityStudy, case: SensitivityCase) -> dict[str, Any]:
     readings = sensitivity_readings(study, case)
     names = list(readings)
     dirs = np.array([_unit_from_angles(a) for a in case.trajectory_direction_angles_deg.values()])
@@ -236,7 +237,7 @@ def run_sensitivity_case(study: SensitivityStudy, case: SensitivityCase) -> dict
     return rec
 
 
-def run_sensitivity(study: SensitivityStudy) -> dict:
+def run_sensitivity(study: SensitivityStudy) -> dict[str, Any]:
     return {"study": "sensitivity", "cases": [run_sensitivity_case(study, c) for c in study.cases]}
 
 
@@ -251,7 +252,7 @@ class StudyFile(RootModel[StudyUnion]):
 STUDY_KINDS = ("sensitivity", "monte-carlo")
 
 
-def study_schema() -> dict:
+def study_schema() -> dict[str, Any]:
     return StudyFile.model_json_schema()
 
 
@@ -269,10 +270,12 @@ def load_study(path: str | Path) -> SensitivityStudy | MonteCarloStudy:
             else f"unknown study {kind!r} (known: {', '.join(STUDY_KINDS)})"
         )
         raise ConfigError(str(p), [("study", lines.get(("study",)), reason)])
-    model = SensitivityStudy if kind == "sensitivity" else MonteCarloStudy
+    model: type[SensitivityStudy | MonteCarloStudy] = (
+        SensitivityStudy if kind == "sensitivity" else MonteCarloStudy
+    )
     if kind == "monte-carlo":
         _refuse_old_keys(p, data, lines)
-        base: dict = {}
+        base: dict[str, Any] = {}
         if data.get("campaign") is not None:
             base = _defaults_from_campaign(p, data["campaign"], lines)
         if data.get("bench") is not None:
@@ -284,7 +287,7 @@ def load_study(path: str | Path) -> SensitivityStudy | MonteCarloStudy:
     return study
 
 
-def _merge(base: dict, over: dict) -> dict:
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     """``over`` on top of ``base``, mapping by mapping."""
     out = dict(base)
     for key, value in over.items():
@@ -305,7 +308,7 @@ _MOVED_KEYS = {
 }
 
 
-def _refuse_old_keys(path: Path, data: dict, lines: dict) -> None:
+def _refuse_old_keys(path: Path, data: dict[str, Any], lines: LineMap) -> None:
     problems = [
         (key, lines.get((key,)), f"moved: the simulated bench is now {where}")
         for key, where in _MOVED_KEYS.items()
@@ -315,7 +318,9 @@ def _refuse_old_keys(path: Path, data: dict, lines: dict) -> None:
         raise ConfigError(str(path), problems)
 
 
-def _sim_of(study_path: Path, field: str, line: int | None, bench: Any, where: Path) -> dict:
+def _sim_of(
+    study_path: Path, field: str, line: int | None, bench: Any, where: Path
+) -> dict[str, Any]:
     if bench is None or bench.sim is None:
         raise ConfigError(
             str(study_path),
@@ -343,7 +348,7 @@ def _named_file(study_path: Path, field: str, value: Any, line: int | None) -> P
     return path
 
 
-def _defaults_from_bench(study_path: Path, bench: Any, lines: dict) -> dict:
+def _defaults_from_bench(study_path: Path, bench: Any, lines: LineMap) -> dict[str, Any]:
     """A Monte Carlo study of a given simulated bench."""
     from orthod.config import load_bench
 
@@ -352,7 +357,7 @@ def _defaults_from_bench(study_path: Path, bench: Any, lines: dict) -> dict:
     return _sim_of(study_path, "bench", line, load_bench(path), path)
 
 
-def _defaults_from_campaign(study_path: Path, campaign: Any, lines: dict) -> dict:
+def _defaults_from_campaign(study_path: Path, campaign: Any, lines: LineMap) -> dict[str, Any]:
     """A Monte Carlo study of a given campaign on its simulated bench."""
     from orthod.config import load_campaign
 
@@ -371,7 +376,7 @@ def _defaults_from_campaign(study_path: Path, campaign: Any, lines: dict) -> dic
     return out
 
 
-def run_study(study: SensitivityStudy | MonteCarloStudy) -> dict:
+def run_study(study: SensitivityStudy | MonteCarloStudy) -> dict[str, Any]:
     if isinstance(study, SensitivityStudy):
         return run_sensitivity(study)
     return run_monte_carlo(study)

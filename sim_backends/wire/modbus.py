@@ -196,7 +196,8 @@ class _FaultyRequestHandler(ServerRequestHandler):
     """pymodbus's per-connection handler, with the line's faults in the reply path."""
 
     def __init__(self, owner: _LineTcpServer, *args: object) -> None:
-        super().__init__(owner, *args)
+        # pymodbus 3.16 leaves ServerRequestHandler.__init__ unannotated
+        super().__init__(owner, *args)  # type: ignore[no-untyped-call]
         self.line = owner.line
         self.requests: Counter[int] = Counter()  # per device id, on this connection
         self._corrupt_next = False
@@ -222,7 +223,8 @@ class _FaultyRequestHandler(ServerRequestHandler):
             self.line.count(f"dropped.{slave.name}")
             return
         self._corrupt_next = slave.dice.roll(faults.corrupt_probability)
-        await super().handle_request()
+        # pymodbus 3.16 leaves ServerRequestHandler.handle_request unannotated
+        await super().handle_request()  # type: ignore[no-untyped-call]
 
     def server_send(self, pdu: Any, addr: Any) -> None:  # pymodbus leaves these untyped
         if not pdu:
@@ -373,8 +375,8 @@ class ModbusLineServer(LoopbackServer):
         if self._loop is not None and self._server is not None and not self._loop.is_closed():
             # RuntimeError: the loop is already gone, nothing left to close.
             with contextlib.suppress(RuntimeError, TimeoutError):
-                asyncio.run_coroutine_threadsafe(self._server.shutdown(), self._loop).result(
-                    timeout_s
-                )
+                # pymodbus 3.16 leaves ModbusProtocol's server shutdown() unannotated
+                stopping = self._server.shutdown()  # type: ignore[no-untyped-call]
+                asyncio.run_coroutine_threadsafe(stopping, self._loop).result(timeout_s)
         thread.join(timeout_s)
         self._ready.clear()

@@ -178,7 +178,7 @@ class GrblMachine:
     @property
     def mpos(self) -> np.ndarray:
         """Machine position from the step counters, mm."""
-        return self.steps / self._axis(100)
+        return np.asarray(self.steps / self._axis(100))
 
     def soft_box(self) -> np.ndarray | None:
         """(3, 2) [−$13x, 0] when ``$20=1``, else None."""
@@ -323,7 +323,7 @@ class GrblMachine:
         if blk is None or blk.kind == "dwell":
             return self.mpos
         q = blk.position(self.clock.now())
-        return self._to_steps(q) / self._axis(100)
+        return np.asarray(self._to_steps(q) / self._axis(100))
 
     def position_mm(self) -> np.ndarray:
         """MPos now (whole steps), mm."""

@@ -129,7 +129,9 @@ class Move:
     def point(self, dist: float) -> np.ndarray:
         if self.length <= 0:
             return self.target.copy()
-        return self.start + (self.target - self.start) * (min(dist, self.length) / self.length)
+        return np.asarray(
+            self.start + (self.target - self.start) * (min(dist, self.length) / self.length)
+        )
 
     # -- feed hold ------------------------------------------------------------
     def hold_profile(self) -> tuple[float, float, float]:
