@@ -82,7 +82,7 @@ def rotation_matrices(theta_deg: np.ndarray) -> np.ndarray:
         s[..., 2],
         c[..., 2],
     )
-    return rw @ rv @ ru
+    return np.asarray(rw @ rv @ ru)
 
 
 def rotation_matrix(theta_deg: tuple[float, float, float]) -> np.ndarray:
@@ -400,7 +400,7 @@ class BenchModel:
         if faults.sensor_glitch_probability:
             hit = rng.random(3) < faults.sensor_glitch_probability
             noisy = noisy + hit * faults.sensor_glitch_mm
-        return noisy
+        return np.asarray(noisy)
 
     def raw_to_mm(self, raws: list[int]) -> dict[str, float]:
         """The HG-C path back to mm; out-of-range channels raise, never a number."""
@@ -431,7 +431,7 @@ class BenchModel:
         with self._lock:
             # whole counts of the ruler; the second round drops float noise (24.9992, not
             # 24.999200000000002), well below any resolution
-            return np.round(np.round(self.actual / res) * res, 9)
+            return np.asarray(np.round(np.round(self.actual / res) * res, 9))
 
 
 def predict_readings_mm(model: BenchModel, q: np.ndarray) -> np.ndarray:

@@ -286,7 +286,7 @@ class RunFiles:
         run_dir = self.run_dir(rec["id"])
         results = run_dir / "results.json"
         key = self._key(results)
-        doc = {**rec, "verdict": None, "angles": {}, "compensation": False}
+        doc: dict[str, Any] = {**rec, "verdict": None, "angles": {}, "compensation": False}
         doc["files"] = [
             n for n in ("report.html", "results.json", "samples.csv") if (run_dir / n).is_file()
         ]

@@ -82,7 +82,7 @@ class DriftFit:
         """(B, J, 3) standard uncertainty of each reversal component, mm."""
         var = self.noise_var if noise_var is None else noise_var
         extra = self.gamma**2 / self.info[:, None] if self.estimated else 0.0
-        return np.sqrt(var[:, None, :] * (self.reversal_unit_var + extra)[..., None])
+        return np.asarray(np.sqrt(var[:, None, :] * (self.reversal_unit_var + extra)[..., None]))
 
     def correct(
         self, j: int, points: np.ndarray, times_min: np.ndarray, passes: np.ndarray
@@ -101,7 +101,7 @@ class DriftFit:
     def extra_parameters(self) -> np.ndarray:
         """(J,) parameters per line beyond a line's own two (for noise degrees of freedom)."""
         share = 1.0 / len(self.two_pass) if self.estimated else 0.0
-        return self.two_pass.astype(float) + share
+        return np.asarray(self.two_pass.astype(float) + share)
 
 
 def _design(t: np.ndarray, p: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray:
@@ -157,7 +157,8 @@ def fit_drift(
         tbar = (tau * w).sum(axis=-1) / nw
         spread += (((tau - tbar[:, None]) * w) ** 2).sum(axis=-1)
         dof += nw - z.shape[-1]
-    info = sum(np.sum(r * r, axis=-1) for r in tau_res)
+    # builtin sum, in this order: the totals are byte-for-byte what they were
+    info = np.asarray(sum(np.sum(r * r, axis=-1) for r in tau_res))
     if estimate_rate:
         num = sum((r[:, None, :] @ s)[:, 0, :] for r, s in zip(tau_res, s_res, strict=True))
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -165,9 +166,11 @@ def fit_drift(
         dof = dof - 1.0
     else:
         rate = np.zeros((b, 3))
-    rss = sum(
-        np.sum((s - r[..., None] * rate[:, None, :]) ** 2, axis=1)
-        for r, s in zip(tau_res, s_res, strict=True)
+    rss = np.asarray(
+        sum(
+            np.sum((s - r[..., None] * rate[:, None, :]) ** 2, axis=1)
+            for r, s in zip(tau_res, s_res, strict=True)
+        )
     )
     beta = np.stack([c[:, 1] for c in coef_tau], axis=1)
     gamma = np.stack([c[:, 2] if two[j] else np.zeros(b) for j, c in enumerate(coef_tau)], axis=1)

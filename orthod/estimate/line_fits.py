@@ -28,7 +28,7 @@ def slope_per_travel(fit: LineFit, points: np.ndarray, travel: np.ndarray) -> np
     var = float(t @ t)
     if var <= 0:
         raise EstimationError("zero travel among the points used")
-    return fit.line.direction * float(along @ t) / var
+    return np.asarray(fit.line.direction * float(along @ t) / var)
 
 
 def fit_trajectories(

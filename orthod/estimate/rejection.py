@@ -81,7 +81,7 @@ def masked_median(x: np.ndarray, w: np.ndarray) -> np.ndarray:
 def robust_rms(d: np.ndarray, w: np.ndarray) -> np.ndarray:
     """s = √(median(d²)/ln 2) over the kept points: the RMS point-to-line
     distance, exact for Gaussian noise (d² is then s²/2·χ²₂, median s²·ln 2)."""
-    return np.sqrt(masked_median(d * d, w) / math.log(2.0))
+    return np.asarray(np.sqrt(masked_median(d * d, w) / math.log(2.0)))
 
 
 def squared_distances(p: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -100,7 +100,7 @@ def _median_axis1(x: np.ndarray) -> np.ndarray:
     if m % 2:
         return np.partition(x, m // 2, axis=1)[:, m // 2]
     part = np.partition(x, (m // 2 - 1, m // 2), axis=1)
-    return 0.5 * (part[:, m // 2 - 1] + part[:, m // 2])
+    return np.asarray(0.5 * (part[:, m // 2 - 1] + part[:, m // 2]))
 
 
 def robust_start(p: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -173,7 +173,9 @@ def reject(
         part = np.partition(d2, half, axis=-1)  # (nan sorts last, like inf)
         med = 0.5 * (part[:, half[0]] + part[:, half[1]])
         # (a point on the line can come out at −1e-20 mm²: rounding, not a distance)
-        return k * np.maximum(np.sqrt(np.maximum(med, 0.0) / math.log(2.0)), resolution_mm)
+        return np.asarray(
+            k * np.maximum(np.sqrt(np.maximum(med, 0.0) / math.log(2.0)), resolution_mm)
+        )
 
     rows = np.zeros(0, dtype=int)
     if budget > 0:

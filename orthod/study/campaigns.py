@@ -126,7 +126,7 @@ class _Batch:
 
     def encoders(self) -> np.ndarray:
         res = self.cfg.encoders.resolution_mm
-        return np.round(np.round(self.actual / res) * res, 9)
+        return np.asarray(np.round(np.round(self.actual / res) * res, 9))
 
     # -- Positioner.goto / move_to ---------------------------------------------
     def goto(self, mask: np.ndarray, command: np.ndarray, approach_mm: float) -> None:
@@ -226,7 +226,7 @@ def simulate_campaigns(
         else:
             code = np.clip(np.round(volts / hi_v * 32767.0), -32768, 32767)
             back = code * hi_v / 32767.0
-        return scale.sign * (scale.offset_mm + scale.mm_per_volt * back)
+        return np.asarray(scale.sign * (scale.offset_mm + scale.mm_per_volt * back))
 
     acq = campaign.acquisition
     period = sens.sample_period_s

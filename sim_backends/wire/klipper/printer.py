@@ -461,7 +461,7 @@ class KlippyHost:
         }
 
     def _gcode_position(self) -> np.ndarray:
-        return self._last_gcode - self.homing_origin
+        return np.asarray(self._last_gcode - self.homing_origin)
 
     def _g1(self, rest: str) -> None:
         words = {k: float(v) for k, v in _WORD.findall(rest.upper())}
