@@ -39,7 +39,7 @@ class Problem:
         """The path as the error texts write it: ``trajectories[2].start_mm``."""
         return path_text(self.path)
 
-    def line(self, lines: Mapping[tuple[object, ...], int]) -> int | None:
+    def line(self, lines: Mapping[FieldPath, int]) -> int | None:
         """The line of the field in the file (or of the nearest enclosing one)."""
         return line_of(lines, self.path)
 
