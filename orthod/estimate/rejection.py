@@ -1,10 +1,12 @@
 """Gross-error rejection: the one implementation of the rule (docs/estimator.md).
 
-Both the single analysis (:func:`orthod.estimate.lines.fit_with_rejection`,
-a batch of one) and the vectorised one (:func:`orthod.estimate.batch.reject`,
-B trials at once) run :func:`reject`; they differ only in how a line is
-fitted to the points kept (an SVD for one run, a power iteration for many)
-and how distances to it are taken, which each passes in.
+The pipeline (:func:`orthod.estimate.batch.analyze_batch`) runs :func:`reject`
+for B trials at once, the single analysis as a batch of one;
+:func:`orthod.estimate.lines.fit_with_rejection` is the one-line form. The
+lines it fits to the points kept and the distances it takes to them are
+passed in (:func:`orthod.estimate.lines.tls` and
+:func:`~orthod.estimate.lines.distances`, with the single run's exact
+arithmetic or the batch's vectorised one).
 
 The rule, for each trial (points (N, 3) mm in Q-UVW, travel (N,) mm):
 

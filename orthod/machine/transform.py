@@ -213,15 +213,6 @@ def skew_factor_from_lengths(ac: float, bd: float, ad: float) -> float:
     return s / math.sqrt(h2)
 
 
-def virtual_square(factor: float, side_mm: float) -> tuple[float, float, float]:
-    """(AC, BD, AD) of a rhombus of side ``side_mm`` whose angle A has cot(A) = factor:
-    a square of that side printed on an axis pair with that skew."""
-    cos_a = factor / math.sqrt(1.0 + factor * factor)
-    ac = side_mm * math.sqrt(2.0 * (1.0 + cos_a))
-    bd = side_mm * math.sqrt(2.0 * (1.0 - cos_a))
-    return ac, bd, side_mm
-
-
 # -- loading -------------------------------------------------------------------
 def _matrix(value: Any, what: str, where: Path) -> np.ndarray:
     try:
