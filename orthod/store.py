@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from orthod.documents.events import Event, Stop, parse_event
 from orthod.errors import StorageError, UserInputError
 from orthod.estimate.analysis import TrajectorySamples
 from orthod.locks import FileLock, lock_run_dir
@@ -184,7 +185,8 @@ class RunStore:
         self._samples: io.TextIOWrapper | None = None
         self._events: io.TextIOWrapper | None = None
         self._events_dirty = False
-        self.listeners: list = []  # callables(event dict), e.g. the daemon's SSE feed
+        #: told every event written and every notice (the daemon's SSE feed)
+        self.listeners: list[Callable[[Event], None]] = []
         self._lock: FileLock | None = None
 
     @classmethod
@@ -238,36 +240,35 @@ class RunStore:
         except OSError as exc:
             raise storage_error(exc, self.samples_path) from None
 
-    def event(self, kind: str, *, durable: bool = True, **fields: Any) -> dict:
-        """Append one event. ``durable=False`` (events inside a point, such as
-        corrections) defers the fsync to the point's completion."""
+    def event(self, record: Event, *, durable: bool = True) -> Event:
+        """Append one event, stamped with the time now (UTC, to the ms); the record
+        as written is what the listeners get. ``durable=False`` (events inside a
+        point, such as corrections) defers the fsync to the point's completion."""
         assert self._events is not None
-        record = {"t": datetime.now(UTC).isoformat(timespec="milliseconds"), "event": kind}
-        record.update(fields)
+        stamped = record.stamped(datetime.now(UTC).isoformat(timespec="milliseconds"))
+        line = dumps_json(stamped.to_json()) + "\n"
         try:
             if durable:
-                fsync_write(self._events, dumps_json(record) + "\n")
+                fsync_write(self._events, line)
                 self._events_dirty = False
             else:
-                self._events.write(dumps_json(record) + "\n")
+                self._events.write(line)
                 self._events.flush()
                 self._events_dirty = True
         except OSError as exc:
             raise storage_error(exc, self.events_path) from None
+        self._tell(stamped)
+        return stamped
+
+    def notify(self, record: Event) -> None:
+        """Tell listeners without writing to events.jsonl (per-sample progress)."""
+        self._tell(record)
+
+    def _tell(self, record: Event) -> None:
         for listener in list(self.listeners):
             try:
                 listener(record)
             except Exception:  # a slow or broken listener must never stop acquisition
-                pass
-        return record
-
-    def notify(self, kind: str, **fields: Any) -> None:
-        """Tell listeners without writing to events.jsonl (per-sample progress)."""
-        record = {"event": kind, **fields}
-        for listener in list(self.listeners):
-            try:
-                listener(record)
-            except Exception:  # never let a listener stop acquisition
                 pass
 
     def write_results(self, results: dict) -> None:
@@ -281,7 +282,7 @@ class RunStore:
         with contextlib.suppress(OSError):
             (self.path / RESERVE_NAME).unlink()
         with contextlib.suppress(StorageError, OSError, AssertionError):
-            self.event("stop", status="failed", reason=reason)
+            self.event(Stop(status="failed", reason=reason))
 
     def close(self) -> None:
         for fh in (self._samples, self._events):
@@ -504,7 +505,8 @@ def read_events(path: Path, skipped: list[int] | None = None) -> list[dict[str, 
 
     A line that is not a JSON object (a hand edit, a foreign tool) is not an
     event: it is left out, and its line number appended to ``skipped`` when
-    given, so that a caller can say so. A missing file has no events.
+    given, so that a caller can say so. A missing file has no events. The same
+    records typed: :func:`read_run_events`.
     """
     out: list[dict[str, Any]] = []
     if not safe_exists(path):
@@ -525,6 +527,13 @@ def read_events(path: Path, skipped: list[int] | None = None) -> list[dict[str, 
         elif skipped is not None:
             skipped.append(lineno)
     return out
+
+
+def read_run_events(path: Path, skipped: list[int] | None = None) -> list[Event]:
+    """events.jsonl's records as typed events (:mod:`orthod.documents.events`), read
+    as :func:`read_events` reads them: a kind orthod does not model, or a record
+    that does not fit its kind's model, is an :class:`~orthod.documents.events.OtherEvent`."""
+    return [parse_event(d) for d in read_events(path, skipped)]
 
 
 def _is_number(v: Any) -> bool:

@@ -15,6 +15,7 @@ from typing import Any
 from orthod.campaign.plan import PlannedTrajectory
 from orthod.campaign.rounds import points_per_round, round_of
 from orthod.config import CampaignConfig
+from orthod.documents.events import Look
 from orthod.errors import EstimationError
 from orthod.estimate.analysis import analyze
 from orthod.estimate.decisions import (
@@ -27,16 +28,12 @@ from orthod.estimate.decisions import (
     sequential_boundaries,
 )
 from orthod.estimate.results import Results
-from orthod.store import RunStore, read_events, read_samples, to_trajectories
+from orthod.store import RunStore, read_run_events, read_samples, to_trajectories
 
 
 def logged_looks(store: RunStore) -> set[int]:
     """The look numbers (1-based) events.jsonl already holds."""
-    return {
-        int(ev["look"])
-        for ev in read_events(store.events_path)
-        if ev.get("event") == "look" and isinstance(ev.get("look"), int)
-    }
+    return {ev.look for ev in read_run_events(store.events_path) if isinstance(ev, Look)}
 
 
 class SequentialLooks:
@@ -82,7 +79,11 @@ class SequentialLooks:
         except EstimationError as exc:
             # a look that cannot be analysed decides nothing; the rounds go on
             if look not in self._logged:
-                self.store.event("look", **fields, error=str(exc), pairs={}, all_final=False)
+                self.store.event(
+                    Look.model_validate(
+                        {**fields, "error": str(exc), "pairs": {}, "all_final": False}
+                    )
+                )
             self.looks_used = look
             return False
         self.last = look_verdicts(
@@ -91,12 +92,8 @@ class SequentialLooks:
         self.looks_used = look
         done = all_final(self.last)
         if look not in self._logged:
-            self.store.event(
-                "look",
-                **fields,
-                pairs={name: p.as_dict() for name, p in self.last.items()},
-                all_final=done,
-            )
+            pairs = {name: p.as_dict() for name, p in self.last.items()}
+            self.store.event(Look.model_validate({**fields, "pairs": pairs, "all_final": done}))
         return done
 
     def final_results(self, results: Results) -> Results:

@@ -38,6 +38,16 @@ from orthod.campaign.reanalysis import (
 from orthod.campaign.rounds import in_rounds, round_of
 from orthod.campaign.sequencer import Progress, RunControl, Sequencer
 from orthod.config import BenchConfig, LoadedCampaign, resolved_campaign_dict
+from orthod.documents.events import (
+    Fault,
+    PreflightOutOfRange,
+    PreflightReading,
+    StageStopped,
+    Start,
+    Stop,
+    WarningEvent,
+    parse_event,
+)
 from orthod.errors import EstimationError, RunFailed, StorageError, UserInputError
 from orthod.estimate.analysis import analyze
 from orthod.estimate.results import CompensationApplied, Results, RunRef, ToDecide
@@ -50,7 +60,7 @@ from orthod.store import (
     atomic_write_text,
     campaign_text,
     dumps_json,
-    read_events,
+    read_run_events,
     read_samples,
     to_trajectories,
 )
@@ -77,11 +87,11 @@ def resumed_time_s(store: RunStore, rows: list[Sample], *, simulated: bool) -> f
     last = max((r.time_s for r in rows), default=0.0)
     if simulated:
         return last
-    for event in read_events(store.events_path):
-        if event.get("event") == "start":
+    for event in read_run_events(store.events_path):
+        if event.event == "start":
             try:
-                started = datetime.fromisoformat(event["t"])
-            except (KeyError, TypeError, ValueError):
+                started = datetime.fromisoformat(event.t or "")
+            except ValueError:
                 break
             return max(last, (datetime.now(UTC) - started).total_seconds())
     return last
@@ -176,7 +186,7 @@ def _preflight_hardware(
     r0 = bench.sensors.read()
     base = np.array([r0["a"], r0["b"], r0["c"]])
     p0 = np.asarray(first.target)
-    store.event("preflight_reading", readings_mm=base.tolist(), at_mm=list(first.target))
+    store.event(PreflightReading(readings_mm=base.tolist(), at_mm=list(first.target)))
     half = min(sensor_half_ranges_mm(bench_cfg).values())
 
     def predict(q: tuple[float, float, float]) -> np.ndarray:
@@ -188,7 +198,7 @@ def _preflight_hardware(
 def _run_meta(resolved: dict, loaded: LoadedCampaign, store: RunStore) -> dict:
     """results.json ``meta``: versions, file hashes, devices, conditions, start and end."""
     started = next(
-        (ev.get("t") for ev in read_events(store.events_path) if ev.get("event") == "start"),
+        (ev.t for ev in read_run_events(store.events_path) if ev.event == "start"),
         None,
     )
     return traceability(
@@ -205,9 +215,9 @@ def _stop_stage(bench: Bench, store: RunStore) -> None:
         return
     try:
         bench.stage.stop()
-        store.event("stage_stopped", device=bench.stage.name)
+        store.event(StageStopped(device=bench.stage.name))
     except Exception as exc:  # best effort: the error that got us here is what counts
-        store.event("fault", device="stage", error=f"stop failed: {exc}")
+        store.event(Fault(device="stage", error=f"stop failed: {exc}"))
 
 
 def _out_of_range_message(
@@ -240,11 +250,10 @@ def _out_of_range_message(
 def _lost_in_events(store: RunStore) -> bool:
     """Whether the run's own events say the stage position was lost and not re-homed since."""
     lost = False
-    for event in read_events(store.events_path):
-        kind = event.get("event")
-        if kind == "position_lost":
+    for event in read_run_events(store.events_path):
+        if event.event == "position_lost":
             lost = True
-        elif kind == "homed":
+        elif event.event == "homed":
             lost = False
     return lost
 
@@ -281,10 +290,10 @@ def _prepare_hardware(
             limits = limits_of_stage(bench.stage)
             problems, warnings = check_stage_limits(loaded.campaign, plan, loaded.bench, limits)
             for warning in warnings:
-                store.event("warning", message=warning.message)
+                store.event(WarningEvent(message=warning.message))
             if problems:
                 texts = messages(problems)
-                store.event("stop", status="failed", reason="; ".join(texts))
+                store.event(Stop(status="failed", reason="; ".join(texts)))
                 raise UserInputError(
                     f"{loaded.path}: the controller cannot run this campaign; nothing "
                     "was moved:\n  " + "\n  ".join(texts)
@@ -292,7 +301,7 @@ def _prepare_hardware(
         if first_run:
             problems = _preflight_hardware(bench, loaded.bench, plan, store)
             if problems:
-                store.event("stop", status="failed", reason="sensor range check failed")
+                store.event(Stop(status="failed", reason="sensor range check failed"))
                 raise UserInputError(
                     "sensor range check failed:\n  " + "\n  ".join(messages(problems))
                 )
@@ -301,8 +310,8 @@ def _prepare_hardware(
             _stop_stage(bench, store)
             return "interrupted", control.abort_reason
         message = _out_of_range_message(exc, loaded.bench, plan.trajectories[0].points[0].target)
-        store.event("preflight_out_of_range", readings_mm=exc.readings, error=str(exc))
-        store.event("stop", status="failed", reason=message)
+        store.event(PreflightOutOfRange(readings_mm=exc.readings, error=str(exc)))
+        store.event(Stop(status="failed", reason=message))
         raise UserInputError(message) from None
     except DeviceError as exc:
         _stop_stage(bench, store)
@@ -430,11 +439,11 @@ def execute(
                 bench = open_bench(
                     loaded.bench,
                     wire_log=wire_log,
-                    on_retry=lambda info: store.event("retry", **info),
+                    on_retry=lambda info: store.event(parse_event(info)),
                     work_centre_mm=work_centre(plan),
                 )
         except DeviceError as exc:
-            store.event("stop", status="failed", reason=str(exc))
+            store.event(Stop(status="failed", reason=str(exc)))
             raise RunFailed(f"cannot open the bench: {exc}") from exc
         if not owns_bench:
             # a long-lived bench (the daemon's): centred for this campaign, as
@@ -449,10 +458,10 @@ def execute(
             try:
                 refusal = firmware_refusal(stage, compensation)
             except DeviceError as exc:
-                store.event("stop", status="failed", reason=str(exc))
+                store.event(Stop(status="failed", reason=str(exc)))
                 raise RunFailed(f"cannot read the controller's skew correction: {exc}") from exc
             if refusal:
-                store.event("stop", status="failed", reason=refusal)
+                store.event(Stop(status="failed", reason=refusal))
                 refused = True
                 raise UserInputError(refusal)
             # Ctrl-C or an abort stops the stage from the first move on (pre-flight included)
@@ -460,7 +469,7 @@ def execute(
 
             # the stage's own events (recoveries, lost positions, stops) go to the run's
             def to_run_events(info: dict[str, Any]) -> None:
-                store.event(str(info.pop("event")), **info)
+                store.event(parse_event(info))
 
             previous_sink = stage.set_event_sink(to_run_events)
             hooked = True
@@ -470,24 +479,28 @@ def execute(
         elif compensation is not None:
             extra = {"compensation": compensation.run}
         store.event(
-            "start" if resume_dir is None else "resume_run",
-            campaign=campaign.name,
-            bench=loaded.bench.name,
-            total_points=plan.total_points,
-            already_done=len(done),
-            estimated_duration_s=plan.duration_s,
-            **extra,
-            **start_event_fields(loaded.path, loaded.bench_path),
+            Start.model_validate(
+                {
+                    "event": "start" if resume_dir is None else "resume_run",
+                    "campaign": campaign.name,
+                    "bench": loaded.bench.name,
+                    "total_points": plan.total_points,
+                    "already_done": len(done),
+                    "estimated_duration_s": plan.duration_s,
+                    **extra,
+                    **start_event_fields(loaded.path, loaded.bench_path),
+                }
+            )
         )
         for warning in plan.warnings:
-            store.event("warning", message=warning.message)
+            store.event(WarningEvent(message=warning.message))
         if loaded.bench.sim is None:
             ended = _prepare_hardware(bench, loaded, plan, store, control, first_run=not done)
             if ended is not None:
                 status, reason = ended
                 if status == "interrupted":
                     status = interrupted_status
-                store.event("stop", status=status, reason=reason)
+                store.event(Stop(status=status, reason=reason))
                 return RunOutcome(status, store.path, None, reason)
         acq = campaign.acquisition
         looks: SequentialLooks | None = None
@@ -527,7 +540,7 @@ def execute(
                     resolution_mm=bench.sensor_resolution_mm,
                 )
             except EstimationError as exc:
-                store.event("stop", status="failed", reason=f"analysis: {exc}")
+                store.event(Stop(status="failed", reason=f"analysis: {exc}"))
                 raise
             if looks is not None:
                 results = looks.final_results(results)
@@ -542,7 +555,7 @@ def execute(
             if answer is not None:
                 results.to_decide = ToDecide.model_validate(answer)
                 store.write_results(results.to_json())
-        store.event("stop", status=status, reason=reason)
+        store.event(Stop(status=status, reason=reason))
         return RunOutcome(status, store.path, results, reason)
     except StorageError as exc:
         # the disk, not the bench: stop event (the reserve makes room for it), exit 1

@@ -33,6 +33,17 @@ from orthod.campaign.plan import (
 )
 from orthod.campaign.positioning import Positioner
 from orthod.config import CampaignConfig
+from orthod.documents.events import (
+    Correction,
+    Fault,
+    Pause,
+    Resume,
+    SampleNotice,
+    StageStopped,
+    ToleranceNotMet,
+    TrajectoryEnd,
+    TrajectoryStart,
+)
 from orthod.errors import RunAborted
 from orthod.store import RunStore, Sample
 
@@ -149,7 +160,7 @@ class Sequencer:
     # -- helpers ---------------------------------------------------------------
     def _checkpoint(self) -> None:
         self.control.wait_while_paused(
-            lambda: self.store.event("pause"), lambda: self.store.event("resume")
+            lambda: self.store.event(Pause()), lambda: self.store.event(Resume())
         )
         if self.control.aborted:
             raise RunAborted(self.control.abort_reason)
@@ -167,24 +178,26 @@ class Sequencer:
 
         def logged(attempt: int, err: np.ndarray, command: np.ndarray) -> None:
             self.store.event(
-                "correction",
+                Correction(
+                    trajectory=p.trajectory,
+                    index=p.index,
+                    attempt=attempt,
+                    error_mm=err.tolist(),
+                    command_mm=command.tolist(),
+                ),
                 durable=False,
-                trajectory=p.trajectory,
-                index=p.index,
-                attempt=attempt,
-                error_mm=err.tolist(),
-                command_mm=command.tolist(),
             )
 
         self._positioner.on_correction = logged
         landing = self._positioner.move_to(np.asarray(p.target), correct=p.index >= 0)
         if p.index >= 0 and landing.error_mm is not None and not landing.in_position:
             self.store.event(
-                "tolerance_not_met",
-                trajectory=p.trajectory,
-                index=p.index,
-                error_mm=landing.error_mm.tolist(),
-                tolerance_mm=acq.position_tolerance_mm,
+                ToleranceNotMet(
+                    trajectory=p.trajectory,
+                    index=p.index,
+                    error_mm=landing.error_mm.tolist(),
+                    tolerance_mm=acq.position_tolerance_mm,
+                )
             )
         return landing.encoders_mm
 
@@ -233,13 +246,14 @@ class Sequencer:
                 # recovery, and a retry would only meet the same latched alarm.
                 retrying = attempt < self.device_retries and not isinstance(exc, StageAlarm)
                 self.store.event(
-                    "fault",
-                    trajectory=p.trajectory,
-                    index=p.index,
-                    attempt=attempt + 1,
-                    device=exc.device,
-                    error=str(exc),
-                    retrying=retrying,
+                    Fault(
+                        trajectory=p.trajectory,
+                        index=p.index,
+                        attempt=attempt + 1,
+                        device=exc.device,
+                        error=str(exc),
+                        retrying=retrying,
+                    )
                 )
                 if not retrying:
                     raise
@@ -295,7 +309,7 @@ class Sequencer:
             tagged: dict[str, Any] = {"trajectory": traj.name, "pass": pass_}
             if self.rounds is not None:
                 tagged["round"] = round_ + 1
-            self.store.event("trajectory_start", points=len(todo), **tagged)
+            self.store.event(TrajectoryStart.model_validate({"points": len(todo), **tagged}))
             self._approach(traj.name, todo[0], traj.direction, pass_)
             for p in todo:
                 self._checkpoint()
@@ -305,11 +319,11 @@ class Sequencer:
                 self._acquired += 1
                 self._done_count += 1
                 done = self._done_count
-                self.store.notify("sample", sample=sample.as_dict(), done=done, total=total)
+                self.store.notify(SampleNotice(sample=sample.as_dict(), done=done, total=total))
                 if self.progress is not None:
                     rate = (time.monotonic() - wall0) / self._acquired
                     self.progress(Progress(done, total, traj.name, rate * (total - done)))
-            self.store.event("trajectory_end", **tagged)
+            self.store.event(TrajectoryEnd.model_validate(tagged))
 
     def _approach(
         self, name: str, first: PlannedPoint, direction: tuple[float, float, float], pass_: int
@@ -328,10 +342,6 @@ class Sequencer:
         if self.bench.stage is not None:
             try:
                 self.bench.stage.stop()
-                self.store.event("stage_stopped", device=self.bench.stage.name)
+                self.store.event(StageStopped(device=self.bench.stage.name))
             except Exception as exc:
-                self.store.event(
-                    "fault",
-                    device=self.bench.stage.name,
-                    error=f"stop failed: {exc}",
-                )
+                self.store.event(Fault(device=self.bench.stage.name, error=f"stop failed: {exc}"))

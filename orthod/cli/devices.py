@@ -83,8 +83,12 @@ def _finish(bench: Bench, as_json: bool, *, moved: bool = False) -> None:
 
 def _warn(info: dict[str, Any]) -> None:
     """The stage's ``warning`` events (an unlock without homing) go to stderr."""
-    if info.get("event") == "warning":
-        _err(f"warning: {info.get('message', '')}")
+    # here, not at the top: only a stage that reports an event needs the models
+    from orthod.documents.events import WarningEvent, parse_event
+
+    event = parse_event(info)
+    if isinstance(event, WarningEvent):
+        _err(f"warning: {event.message}")
 
 
 def _parse_target(text: str) -> tuple[float, float, float]:

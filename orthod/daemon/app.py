@@ -38,7 +38,7 @@ from orthod.daemon.intake import parse_campaign_body
 from orthod.daemon.page import NoStore, add_page
 from orthod.daemon.runs import RunState
 from orthod.errors import OrthodError
-from orthod.store import Sample, read_events, read_samples
+from orthod.store import Sample, read_run_events, read_samples
 
 #: a campaign is a few kB; anything near this is not one
 MAX_BODY_BYTES = 1024 * 1024
@@ -282,9 +282,9 @@ def create_app(
         async def stream() -> AsyncIterator[str]:
             if feed is None:
                 run_dir = daemon.run_dir(run_id)
-                events = await asyncio.to_thread(read_events, run_dir / "events.jsonl")
+                events = await asyncio.to_thread(read_run_events, run_dir / "events.jsonl")
                 for i, ev in enumerate(events, start=1):
-                    yield FeedItem(i, str(ev.get("event", "event")), ev).encode()
+                    yield FeedItem(i, ev.event or "event", ev.to_json()).encode()
                 # then every sample, as the live stream gave them (samples.csv keeps
                 # them; events.jsonl does not)
                 samples = await asyncio.to_thread(_stored_samples, run_dir / "samples.csv")

@@ -45,6 +45,7 @@ from orthod.daemon.intake import validate_submission
 from orthod.daemon.moves import MovePlan, move_closed_loop, plan_move
 from orthod.daemon.runs import RunRecord, count_sample_rows, created_from_dir_name, scan_runs
 from orthod.daemon.worker import BenchWorker
+from orthod.documents.events import Event, SampleNotice, WarningEvent
 from orthod.errors import ConfigError, RunFailed, StorageError, UserInputError
 from orthod.locks import BenchLock
 from orthod.machine.firmware import apply_to_controller
@@ -308,22 +309,22 @@ class Daemon:
         rec = active.record
         feed = active.feed
 
-        def listener(event: dict) -> None:
-            kind = str(event.get("event", "event"))
-            if kind == "sample":
+        def listener(event: Event) -> None:
+            if isinstance(event, SampleNotice):
                 with self._lock:
-                    rec.done = int(event.get("done", rec.done))
-                feed.publish("sample", {"t": _utc_now(), **event})
+                    rec.done = event.done
+                feed.publish("sample", {"t": _utc_now(), **event.to_json()})
             else:
-                feed.publish(kind, event)
+                feed.publish(event.event or "event", event.to_json())
 
         def on_store(store: Any) -> None:
             store.listeners.append(listener)
             if active.ignored_bench:
                 store.event(
-                    "warning",
-                    message="the campaign's bench key was ignored: the run uses the daemon's "
-                    f"bench {self.bench_cfg.name!r}",
+                    WarningEvent(
+                        message="the campaign's bench key was ignored: the run uses the "
+                        f"daemon's bench {self.bench_cfg.name!r}"
+                    )
                 )
 
         def progress(p: Progress) -> None:

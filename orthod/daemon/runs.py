@@ -17,7 +17,8 @@ from typing import Any, Literal
 import yaml
 
 from orthod.config import trajectory_point_count
-from orthod.store import read_events
+from orthod.documents.events import Stop
+from orthod.store import read_run_events
 
 INTERRUPTED_REASON = "interrupted: the daemon stopped during the run; resume it"
 
@@ -89,17 +90,17 @@ def planned_points(campaign: dict) -> int:
 
 def final_state(run_dir: Path) -> tuple[RunState, str]:
     """(state, reason) of a run that is not active in this daemon, from its files."""
-    stop: dict | None = None
-    for ev in read_events(run_dir / "events.jsonl"):
-        kind = ev.get("event")
-        if kind in ("start", "resume_run"):
+    stop: Stop | None = None
+    for ev in read_run_events(run_dir / "events.jsonl"):
+        if ev.event in ("start", "resume_run"):
             stop = None
-        elif kind == "stop":
+        elif isinstance(ev, Stop):
             stop = ev
+        elif ev.event == "stop":  # one this orthod cannot read: no status
+            stop = Stop(status="")
     if stop is None:
         return "failed", INTERRUPTED_REASON
-    status = str(stop.get("status", ""))
-    reason = str(stop.get("reason", "") or "")
+    status, reason = stop.status, stop.reason
     if status == "completed":
         if (run_dir / "results.json").exists():
             return "completed", ""
