@@ -273,3 +273,22 @@ def test_lines_that_are_not_objects_are_skipped_and_counted(tmp_path: Path) -> N
     skipped: list[int] = []
     events = read_run_events(path, skipped)
     assert [e.event for e in events] == ["pause", "resume"] and skipped == [2, 3]
+
+
+def test_orthod_schema_events_prints_one_lines_schema_with_every_kind() -> None:
+    from typer.testing import CliRunner
+
+    from orthod.cli.main import app
+
+    out = CliRunner().invoke(app, ["schema", "events"])
+    assert out.exit_code == 0, out.output
+    schema = json.loads(out.output)
+    assert schema["$id"] == "orthod.events/1" and "oneOf" not in schema
+    kinds = {
+        kind
+        for d in schema["$defs"].values()
+        if "event" in d.get("properties", {})
+        for kind in d["properties"]["event"].get("enum", [d["properties"]["event"].get("const")])
+    }
+    assert set(EVENT_TYPES) <= kinds
+    assert len(schema["anyOf"]) == len(set(EVENT_TYPES.values())) + 1  # and OtherEvent

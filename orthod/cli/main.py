@@ -382,15 +382,23 @@ def _fmt(v) -> str:
 
 @app.command()
 def schema(
-    kind: Annotated[str, typer.Argument(help="campaign | bench | study | analysis | results")],
+    kind: Annotated[
+        str, typer.Argument(help="campaign | bench | study | analysis | results | events")
+    ],
 ) -> None:
-    """Print the JSON Schema of a file type (results: the results.json a run writes)."""
+    """Print the JSON Schema of a file type (results: the results.json a run writes;
+    events: one line of its events.jsonl)."""
     from orthod import config
 
     if kind == "results":
         from orthod.estimate.results import results_schema
 
         typer.echo(json.dumps(results_schema(), indent=2))
+        return
+    if kind == "events":
+        from orthod.documents.events import events_schema
+
+        typer.echo(json.dumps(events_schema(), indent=2))
         return
 
     models = {
@@ -400,7 +408,7 @@ def schema(
         "study": _study_model,
     }
     if kind not in models:
-        known = ", ".join([*models, "results"])
+        known = ", ".join([*models, "results", "events"])
         raise UserInputError(f"schema: unknown kind {kind!r} (one of {known})")
     typer.echo(json.dumps(models[kind]().model_json_schema(by_alias=True), indent=2))
 

@@ -388,6 +388,22 @@ RunEvent = Annotated[
 _RUN_EVENT: TypeAdapter[RunEvent] = TypeAdapter(RunEvent)
 
 
+EVENTS_SCHEMA = "orthod.events/1"
+
+
+def events_schema() -> dict[str, Any]:
+    """The JSON Schema (draft 2020-12) of one line of events.jsonl, from :data:`RunEvent`.
+
+    ``anyOf``, not pydantic's ``oneOf``: :class:`OtherEvent` accepts every object,
+    so a line of a modelled kind matches its model and it both.
+    """
+    schema = _RUN_EVENT.json_schema(by_alias=True, mode="validation")
+    schema["anyOf"] = schema.pop("oneOf")
+    schema["$id"] = EVENTS_SCHEMA
+    schema["title"] = "orthod events.jsonl line"
+    return schema
+
+
 def parse_event(data: Mapping[str, Any]) -> Event:
     """One record (a parsed line, or a stage's event dict) as its kind's model.
 
@@ -407,6 +423,7 @@ def parse_event(data: Mapping[str, Any]) -> Event:
 
 
 __all__ = [
+    "EVENTS_SCHEMA",
     "EVENT_TYPES",
     "Correction",
     "Event",
@@ -434,5 +451,6 @@ __all__ = [
     "TrajectoryEnd",
     "TrajectoryStart",
     "WarningEvent",
+    "events_schema",
     "parse_event",
 ]
