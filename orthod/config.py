@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import (
     BaseModel,
@@ -40,11 +40,29 @@ from orthod.estimate.settings import EncoderBudgetConfig as EncoderBudgetConfig
 from orthod.estimate.settings import OutlierConfig as OutlierConfig
 from orthod.estimate.settings import SensorBudgetConfig as SensorBudgetConfig
 from orthod.estimate.settings import UncertaintyConfig as UncertaintyConfig
+from orthod.settings_files import LazyModel, LineMap, validate_file
 from orthod.settings_files import format_loc as format_loc
 from orthod.settings_files import read_yaml as read_yaml
-from orthod.settings_files import validate_file
 from orthod.settings_files import validation_problems as validation_problems
-from sim_backends.config import SimConfig, SimStageConfig
+
+
+def _sim_model() -> type[BaseModel]:
+    """The model of a bench file's ``sim:`` section: the simulator backend's, imported
+    when a bench with ``sim:`` is validated (or the bench schema printed), never
+    with this module, so that a hardware bench's files load no simulator code."""
+    from sim_backends.config import SimConfig
+
+    return SimConfig
+
+
+if TYPE_CHECKING:
+    # the type checker sees the section as what it is; at run time the field is
+    # validated through LazyModel, exactly as by the model itself
+    from sim_backends.config import SimConfig, SimStageConfig
+
+    SimSection = SimConfig
+else:
+    SimSection = Annotated[Any, LazyModel(_sim_model, "sim")]
 
 Vec3 = tuple[float, float, float]
 AXIS_DIRECTIONS: dict[str, Vec3] = {
@@ -107,7 +125,7 @@ class BenchConfig(_Strict):
     sensors: SensorsConfig | None = None
     encoders: EncodersConfig | None = None
     stage: StageConfig | None = None
-    sim: SimConfig | None = None
+    sim: SimSection | None = None
     wire_log: str | None = Field(None, description="file recording every frame on every bus")
     identity: BenchIdentity | None = None
     #: a simulated bench's ``sensors: {sample_period_s}`` (see SimBenchSensors)
@@ -119,7 +137,8 @@ class BenchConfig(_Strict):
         """Take a simulated bench's ``sensors: {sample_period_s}`` aside: it is no
         real sensors section."""
         if not isinstance(data, dict):
-            return handler(data)  # e.g. an instance, already validated
+            validated: BenchConfig = handler(data)  # e.g. an instance, already validated
+            return validated
         sim_sensors = None
         if _period_only(data.get("sensors")):
             if data.get("sim") is None:
@@ -134,7 +153,7 @@ class BenchConfig(_Strict):
                 where = ".".join(str(p) for p in ("sensors", *err["loc"]))
                 raise ValueError(f"{where}: {err['msg']}") from None
             data = {k: v for k, v in data.items() if k != "sensors"}
-        model = handler(data)
+        model: BenchConfig = handler(data)
         model._sim_sensors = sim_sensors
         return model
 
@@ -531,7 +550,7 @@ class LoadedCampaign(BaseModel):
     path: Path
     bench_path: Path | None = None
     #: field path → line in the campaign file (for errors found after validation)
-    lines: dict[tuple, int] = Field(default_factory=dict)
+    lines: LineMap = Field(default_factory=dict)
 
 
 def load_campaign(path: str | Path) -> LoadedCampaign:
@@ -565,7 +584,7 @@ def campaign_from_data(data: Any, source: str = "<request>") -> CampaignConfig:
     return validate_file(CampaignConfig, data, Path(source), {})
 
 
-def resolved_campaign_dict(loaded: LoadedCampaign) -> dict:
+def resolved_campaign_dict(loaded: LoadedCampaign) -> dict[str, Any]:
     """The campaign as run, with its bench inlined (for the run directory)."""
     data = loaded.campaign.model_dump(mode="json", exclude_none=True)
     if loaded.bench is not None:
