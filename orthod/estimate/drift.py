@@ -71,18 +71,18 @@ class DriftFit:
     @property
     def noise_var(self) -> np.ndarray:
         """(B, 3) the regression's own estimate of each sensor's noise variance, mm²."""
-        return self.rss / np.maximum(self.dof, 1.0)[:, None]
+        return np.asarray(self.rss / np.maximum(self.dof, 1.0)[:, None])
 
     def rate_u(self, noise_var: np.ndarray | None = None) -> np.ndarray:
         """(B, 3) standard uncertainty of each drift rate, mm/min (σ_k²/T)."""
         var = self.noise_var if noise_var is None else noise_var
-        return np.sqrt(var / self.info[:, None])
+        return np.asarray(np.sqrt(var / self.info[:, None]))
 
     def reversal_u(self, noise_var: np.ndarray | None = None) -> np.ndarray:
         """(B, J, 3) standard uncertainty of each reversal component, mm."""
         var = self.noise_var if noise_var is None else noise_var
         extra = self.gamma**2 / self.info[:, None] if self.estimated else 0.0
-        return np.sqrt(var[:, None, :] * (self.reversal_unit_var + extra)[..., None])
+        return np.asarray(np.sqrt(var[:, None, :] * (self.reversal_unit_var + extra)[..., None]))
 
     def correct(
         self, j: int, points: np.ndarray, times_min: np.ndarray, passes: np.ndarray
@@ -96,12 +96,12 @@ class DriftFit:
         if self.two_pass[j]:
             p = np.broadcast_to(np.asarray(passes, float), points.shape[:2])
             out = out - self.reversal[:, j, None, :] * p[..., None]
-        return out
+        return np.asarray(out)
 
     def extra_parameters(self) -> np.ndarray:
         """(J,) parameters per line beyond a line's own two (for noise degrees of freedom)."""
         share = 1.0 / len(self.two_pass) if self.estimated else 0.0
-        return self.two_pass.astype(float) + share
+        return np.asarray(self.two_pass.astype(float) + share)
 
 
 def _design(t: np.ndarray, p: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray:
@@ -157,7 +157,8 @@ def fit_drift(
         tbar = (tau * w).sum(axis=-1) / nw
         spread += (((tau - tbar[:, None]) * w) ** 2).sum(axis=-1)
         dof += nw - z.shape[-1]
-    info = sum(np.sum(r * r, axis=-1) for r in tau_res)
+    # builtin sum, in this order: the totals are byte-for-byte what they were
+    info = np.asarray(sum(np.sum(r * r, axis=-1) for r in tau_res))
     if estimate_rate:
         num = sum((r[:, None, :] @ s)[:, 0, :] for r, s in zip(tau_res, s_res, strict=True))
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -165,9 +166,11 @@ def fit_drift(
         dof = dof - 1.0
     else:
         rate = np.zeros((b, 3))
-    rss = sum(
-        np.sum((s - r[..., None] * rate[:, None, :]) ** 2, axis=1)
-        for r, s in zip(tau_res, s_res, strict=True)
+    rss = np.asarray(
+        sum(
+            np.sum((s - r[..., None] * rate[:, None, :]) ** 2, axis=1)
+            for r, s in zip(tau_res, s_res, strict=True)
+        )
     )
     beta = np.stack([c[:, 1] for c in coef_tau], axis=1)
     gamma = np.stack([c[:, 2] if two[j] else np.zeros(b) for j, c in enumerate(coef_tau)], axis=1)
@@ -219,13 +222,13 @@ def drift_angle_variance(
     min/mm, info (…,) min², noise_var (…, 3) mm². Σ_k σ_k²/T·(Σ_j J_jkp β_j)².
     """
     lever = np.einsum("...jkp,...j->...kp", jac_slopes, beta)
-    return np.einsum("...k,...kp->...p", noise_var / info[..., None], lever**2)
+    return np.asarray(np.einsum("...k,...kp->...p", noise_var / info[..., None], lever**2))
 
 
 def predicted_drift_bias(jac_slopes: np.ndarray, beta: np.ndarray, rate: np.ndarray) -> np.ndarray:
     """(…, P) rad: the bias a drift ``rate`` (…, 3) mm/min puts into each angle when it
     is not removed (first order: each line's slope moves by rate·β_j)."""
-    return np.einsum("...jkp,...j,...k->...p", jac_slopes, beta, rate)
+    return np.asarray(np.einsum("...jkp,...j,...k->...p", jac_slopes, beta, rate))
 
 
 __all__ = [

@@ -41,7 +41,7 @@ import numpy as np
 
 from drivers.analog import preset_scale, volts_step
 from drivers.base import AXES, trapezoid_s
-from orthod.campaign.plan import Plan, PlannedTrajectory, read_spacing_s, work_centre
+from orthod.campaign.plan import Plan, PlannedPoint, PlannedTrajectory, read_spacing_s, work_centre
 from orthod.config import CampaignConfig
 from orthod.estimate.batch import angles_between
 from sim_backends.bench import BenchModel, rotation_matrices, tilted
@@ -126,7 +126,7 @@ class _Batch:
 
     def encoders(self) -> np.ndarray:
         res = self.cfg.encoders.resolution_mm
-        return np.round(np.round(self.actual / res) * res, 9)
+        return np.asarray(np.round(np.round(self.actual / res) * res, 9))
 
     # -- Positioner.goto / move_to ---------------------------------------------
     def goto(self, mask: np.ndarray, command: np.ndarray, approach_mm: float) -> None:
@@ -171,7 +171,7 @@ class _Batch:
         self.pos_dir = np.where(moving, np.sign(travel), self.pos_dir)
 
 
-def _visits(traj: PlannedTrajectory) -> list:
+def _visits(traj: PlannedTrajectory) -> list[tuple[PlannedPoint, int]]:
     """(point, pass) of every target of a trajectory, in the order the stage visits them."""
     return [(p, p.pass_) for p in traj.in_order()]
 
@@ -226,7 +226,7 @@ def simulate_campaigns(
         else:
             code = np.clip(np.round(volts / hi_v * 32767.0), -32768, 32767)
             back = code * hi_v / 32767.0
-        return scale.sign * (scale.offset_mm + scale.mm_per_volt * back)
+        return np.asarray(scale.sign * (scale.offset_mm + scale.mm_per_volt * back))
 
     acq = campaign.acquisition
     period = sens.sample_period_s
