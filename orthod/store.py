@@ -184,11 +184,11 @@ class RunStore:
         self._samples: io.TextIOWrapper | None = None
         self._events: io.TextIOWrapper | None = None
         self._events_dirty = False
-        self.listeners: list = []  # callables(event dict), e.g. the daemon's SSE feed
+        self.listeners: list[Callable[[dict[str, Any]], None]] = []  # e.g. the daemon's SSE feed
         self._lock: FileLock | None = None
 
     @classmethod
-    def create(cls, output_dir: Path, name: str, campaign: dict) -> RunStore:
+    def create(cls, output_dir: Path, name: str, campaign: dict[str, Any]) -> RunStore:
         try:
             store = cls(new_run_dir(output_dir, name))
             atomic_write_text(store.path / "campaign.yaml", campaign_text(campaign))
@@ -238,7 +238,7 @@ class RunStore:
         except OSError as exc:
             raise storage_error(exc, self.samples_path) from None
 
-    def event(self, kind: str, *, durable: bool = True, **fields: Any) -> dict:
+    def event(self, kind: str, *, durable: bool = True, **fields: Any) -> dict[str, Any]:
         """Append one event. ``durable=False`` (events inside a point, such as
         corrections) defers the fsync to the point's completion."""
         assert self._events is not None
@@ -270,7 +270,7 @@ class RunStore:
             except Exception:  # never let a listener stop acquisition
                 pass
 
-    def write_results(self, results: dict) -> None:
+    def write_results(self, results: dict[str, Any]) -> None:
         try:
             atomic_write_text(self.results_path, dumps_json(results, indent=2) + "\n")
         except OSError as exc:
@@ -525,115 +525,3 @@ def read_events(path: Path, skipped: list[int] | None = None) -> list[dict[str, 
         elif skipped is not None:
             skipped.append(lineno)
     return out
-
-
-def _is_number(v: Any) -> bool:
-    # null stands for a NaN the writer could not put in JSON (dumps_json)
-    return v is None or (isinstance(v, int | float) and not isinstance(v, bool))
-
-
-def _is_vector(v: Any, n: int = 3) -> bool:
-    return isinstance(v, list) and len(v) == n and all(_is_number(x) for x in v)
-
-
-def results_problems(doc: Any) -> list[str]:
-    """What in a results document (results.json) has the wrong shape for its readers.
-
-    Checks the parts docs/reference.md §5 names and the report, ``export`` and
-    ``compensate`` read: ``lines`` (each a mapping with its vectors and
-    numbers), ``angles`` (each a mapping of numbers and a verdict),
-    ``compensation``, ``run``, ``calibration.scale_factors``. Each problem
-    names the field; an empty list is a document they can read.
-    """
-    if not isinstance(doc, dict):
-        return ["not a JSON object"]
-    out: list[str] = []
-    lines = doc.get("lines", {})
-    if not isinstance(lines, dict):
-        out.append("lines: a mapping of line name to line expected")
-        lines = {}
-    for name, line in lines.items():
-        where = f"lines.{name}"
-        if not isinstance(line, dict):
-            out.append(f"{where}: a mapping expected")
-            continue
-        for key in ("point_mm", "direction", "stage_direction"):
-            if key in line and line[key] is not None and not _is_vector(line[key]):
-                out.append(f"{where}.{key}: three numbers expected")
-        for key in ("rms_residual_mm", "reversal_mm"):
-            if key in line and not _is_number(line[key]):
-                out.append(f"{where}.{key}: a number expected")
-        for key in ("points", "used"):
-            if key in line and not (isinstance(line[key], int) and not isinstance(line[key], bool)):
-                out.append(f"{where}.{key}: a whole number expected")
-        rejected = line.get("rejected", [])
-        if not isinstance(rejected, list) or not all(
-            isinstance(i, int) and not isinstance(i, bool) for i in rejected
-        ):
-            out.append(f"{where}.rejected: a list of point indices expected")
-        st = line.get("straightness_mm")
-        if st is not None and not (
-            isinstance(st, dict) and all(_is_number(st.get(k)) for k in ("lsq", "min_zone"))
-        ):
-            out.append(f"{where}.straightness_mm: lsq and min_zone numbers expected")
-    angles = doc.get("angles", {})
-    if not isinstance(angles, dict):
-        out.append("angles: a mapping of pair name to angle expected")
-        angles = {}
-    numbers = ("angle_deg", "deviation_deg", "deviation_urad", "deviation_arcsec")
-    for pair, rec in angles.items():
-        where = f"angles.{pair}"
-        if not isinstance(rec, dict):
-            out.append(f"{where}: a mapping expected")
-            continue
-        for key in (*numbers, "u_deg", "U_deg", "k"):
-            if key in rec and not _is_number(rec[key]):
-                out.append(f"{where}.{key}: a number expected")
-        if "verdict" in rec and not isinstance(rec["verdict"], str):
-            out.append(f"{where}.verdict: a word expected")
-    if "threshold_deg" in doc and not _is_number(doc["threshold_deg"]):
-        out.append("threshold_deg: a number expected")
-    comp = doc.get("compensation")
-    if comp is not None:
-        if not isinstance(comp, dict):
-            out.append("compensation: a mapping expected")
-        else:
-            for key in ("axes", "matrix"):
-                m = comp.get(key)
-                if m is not None and not (
-                    isinstance(m, list) and len(m) == 3 and all(_is_vector(r) for r in m)
-                ):
-                    out.append(f"compensation.{key}: a 3×3 matrix of numbers expected")
-            if "reason" in comp and not isinstance(comp["reason"], str | None):
-                out.append("compensation.reason: a sentence expected")
-    run = doc.get("run")
-    if run is not None and not (
-        isinstance(run, dict) and all(isinstance(run.get(k, ""), str) for k in ("name", "dir"))
-    ):
-        out.append("run: a mapping with name and dir expected")
-    cal = doc.get("calibration")
-    if cal is not None:
-        k = cal.get("scale_factors") if isinstance(cal, dict) else cal
-        if not isinstance(cal, dict) or (
-            k is not None and not (isinstance(k, dict) and all(_is_number(k.get(c)) for c in "uvw"))
-        ):
-            out.append("calibration.scale_factors: u, v and w numbers expected")
-    return out
-
-
-def read_results(path: Path) -> dict[str, Any]:
-    """A results.json read bounded and checked (:func:`results_problems`); anything
-    else is a :class:`~orthod.errors.UserInputError` naming the file and field."""
-    text = read_text(path, "results")
-    try:
-        doc = json.loads(text)
-    except (json.JSONDecodeError, RecursionError) as exc:
-        raise UserInputError(
-            f"{path}: not a readable results document (JSON: {exc}); a truncated file?"
-        ) from None
-    problems = results_problems(doc)
-    if problems:
-        more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
-        raise UserInputError(f"{path}: " + "; ".join(problems[:3]) + more)
-    assert isinstance(doc, dict)
-    return doc

@@ -9,6 +9,8 @@ rule both run), the results document as typed models (``results``), the
 uncertainty, budget, drift, calibration, straightness and sequential
 decisions. It may import only ``orthod.errors`` (and numpy, scipy,
 pydantic): no I/O, no ``drivers``, no ``sim_backends``, nothing else of
-orthod; everything above may import it (docs/estimator.md says where each
-rule lives).
+orthod — except that ``results``, the document's module, reads a results.json
+file (bounded, through ``orthod.safe_read``: the one reader and check of the
+document, :func:`~orthod.estimate.results.read_results_json`); everything
+above may import it (docs/estimator.md says where each rule lives).
 """

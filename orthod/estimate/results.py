@@ -15,17 +15,33 @@ in the same order as the estimator wrote them. Readers accept keys they do
 not know (``extra="allow"``: an older orthod reads a newer file, a newer one
 reads an older file whose records lack what was added since); the tests pin
 that the estimator writes none.
+
+Reading: :func:`read_results_json` (the JSON, for the report and the export)
+and :func:`read_results` (the models) read a file bounded and check it with
+:func:`results_problems` — the models are the rules, each problem names its
+field in the readers' words; :func:`parse_results` checks a document already
+parsed (the daemon's answer). One check, whatever reads the document.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    model_validator,
+)
+from pydantic_core import ErrorDetails
 
+from orthod.errors import UserInputError
 from orthod.estimate.angles import Verdict
+from orthod.safe_read import read_text
 
 __all__ = [
     "RESULTS_SCHEMA",
@@ -39,7 +55,10 @@ __all__ = [
     "RunDecision",
     "UncertaintyBudget",
     "Verdict",
+    "parse_results",
     "read_results",
+    "read_results_json",
+    "results_problems",
     "results_schema",
 ]
 
@@ -49,6 +68,24 @@ RESULTS_SCHEMA = "orthod.results/1"
 #: integral setting (``k: 2``) is echoed as one, so a round trip keeps its form
 Number = int | float
 UVW = dict[str, float]  # per reading axis u, v, w
+
+
+def _three(v: list[float]) -> list[float]:
+    if len(v) != 3:
+        raise ValueError("three numbers expected")
+    return v
+
+
+def _three_by_three(m: list[list[float]]) -> list[list[float]]:
+    if len(m) != 3 or any(len(r) != 3 for r in m):
+        raise ValueError("a 3×3 matrix of numbers expected")
+    return m
+
+
+#: a vector of three numbers (a point in mm, a unit direction)
+Vector3 = Annotated[list[float], AfterValidator(_three)]
+#: a 3×3 matrix, rows
+Matrix3 = Annotated[list[list[float]], AfterValidator(_three_by_three)]
 
 
 class _Record(BaseModel):
@@ -136,8 +173,8 @@ class Residuals(_Record):
 class LineRecord(_Record):
     """One trajectory's fitted line (Q-UVW, mm) and its rejection."""
 
-    point_mm: list[float] | None = None  # the centroid of the points used
-    direction: list[float] | None = None  # unit, oriented along the travel
+    point_mm: Vector3 | None = None  # the centroid of the points used
+    direction: Vector3 | None = None  # unit, oriented along the travel
     direction_angles_deg: list[float] | None = None
     points: int | None = None
     used: int | None = None
@@ -145,7 +182,7 @@ class LineRecord(_Record):
     rms_residual_mm: float | None = None
     straightness_mm: Straightness | None = None
     residuals: Residuals | None = None
-    stage_direction: list[float] | None = None  # O-XYZ, unit
+    stage_direction: Vector3 | None = None  # O-XYZ, unit
     travel_mm: float | None = None
     span_mm: float | None = None
     rejection_threshold_mm: float | None = None
@@ -229,8 +266,8 @@ class Compensation(_Record):
     determine three axes.
     """
 
-    axes: list[list[float]] | None = None
-    matrix: list[list[float]] | None = None
+    axes: Matrix3 | None = None
+    matrix: Matrix3 | None = None
     frame_in_measurement: list[list[float]] | None = None
     reason: str | None = None
 
@@ -402,23 +439,126 @@ def results_schema() -> dict[str, Any]:
     return schema
 
 
-def read_results(path: Path) -> Results:
-    """results.json at ``path`` as :class:`Results`; ValueError naming the file
-    and the first bad field (JSON that is not a results document)."""
+#: fields whose value is a vector of three numbers / a 3×3 matrix (for the phrase)
+_VECTORS = {"point_mm", "direction", "stage_direction"}
+_MATRICES = {"axes", "matrix"}
+#: what a field should be, in the readers' words, by pydantic's error type
+_PHRASES = {
+    "dict_type": "a mapping expected",
+    "model_type": "a mapping expected",
+    "model_attributes_type": "a mapping expected",
+    "float_type": "a number expected",
+    "float_parsing": "a number expected",
+    "finite_number": "a number expected",
+    "int_type": "a whole number expected",
+    "int_parsing": "a whole number expected",
+    "int_from_float": "a whole number expected",
+    "string_type": "a word expected",
+    "bool_type": "true or false expected",
+    "bool_parsing": "true or false expected",
+    "list_type": "a list expected",
+    "missing": "required",
+}
+#: whole fields, said of themselves
+_FIELDS = {
+    "lines": "a mapping of line name to line expected",
+    "angles": "a mapping of pair name to angle expected",
+    "run": "a mapping with name and dir expected",
+    "calibration.scale_factors": "u, v and w numbers expected",
+}
+#: the names pydantic gives a union's members in an error's location
+_UNION_MEMBERS = {"int", "float", "str", "bool", "none"}
+
+
+def _problem(err: ErrorDetails) -> tuple[str, str]:
+    """(field path, what it should be) of one validation error."""
+    loc = [p for p in err["loc"] if not (isinstance(p, str) and (p in _UNION_MEMBERS or "[" in p))]
+    names = [str(p) for p in loc]
+    phrase = _PHRASES.get(err["type"], err["msg"])
+    if err["type"] == "value_error":
+        phrase = err["msg"].removeprefix("Value error, ")
+    # an element of a vector, a matrix, the rejected indices: the field itself is wrong
+    for i, p in enumerate(loc):
+        if isinstance(p, str) and (p in _VECTORS or p in _MATRICES or p == "rejected"):
+            if i + 1 < len(loc) or err["type"] == "list_type":
+                names = names[: i + 1]
+                phrase = (
+                    "three numbers expected"
+                    if p in _VECTORS
+                    else "a list of point indices expected"
+                    if p == "rejected"
+                    else "a 3×3 matrix of numbers expected"
+                )
+            break
+    if names and names[0] == "run":
+        names, phrase = ["run"], _FIELDS["run"]
+    elif names[:2] == ["calibration", "scale_factors"]:
+        names, phrase = names[:2], _FIELDS["calibration.scale_factors"]
+    elif len(names) == 1 and names[0] in _FIELDS and phrase == "a mapping expected":
+        phrase = _FIELDS[names[0]]
+    return ".".join(names), phrase
+
+
+def results_problems(data: Any) -> list[str]:
+    """What in a results document (parsed JSON) has the wrong shape for
+    :class:`Results`, each problem naming its field ("angles.xy.u_deg: a
+    number expected"); an empty list is a document every reader can read.
+
+    The one check of a results document: the models are the rules, this says
+    what they found in the readers' words (a field given two ways, as a
+    union's members, is one problem).
+    """
+    return _checked(data)[1]
+
+
+def _checked(data: Any) -> tuple[Results | None, list[str]]:
+    """The document as :class:`Results` and no problems, or None and its problems."""
+    if not isinstance(data, dict):
+        return None, ["not a JSON object"]
     try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: cannot be read: {exc}") from None
-    return parse_results(data, str(path))
+        return Results.model_validate(data), []
+    except ValidationError as exc:
+        found: dict[str, str] = {}
+        for err in exc.errors():
+            where, phrase = _problem(err)
+            if where not in found or phrase == "a number expected":
+                found[where] = phrase
+        return None, [f"{where}: {phrase}" if where else phrase for where, phrase in found.items()]
+
+
+def read_results_json(path: Path) -> dict[str, Any]:
+    """results.json at ``path`` read bounded (:mod:`orthod.safe_read`) and checked
+    (:func:`results_problems`), as the JSON it holds; anything else is a
+    :class:`~orthod.errors.UserInputError` naming the file and the fields."""
+    return _read(path)[0]
+
+
+def _read(path: Path) -> tuple[dict[str, Any], Results]:
+    text = read_text(path, "results")
+    try:
+        doc = json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise UserInputError(
+            f"{path}: not a readable results document (JSON: {exc}); a truncated file?"
+        ) from None
+    res, problems = _checked(doc)
+    if res is None:
+        more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
+        raise UserInputError(f"{path}: " + "; ".join(problems[:3]) + more)
+    assert isinstance(doc, dict)
+    return doc, res
+
+
+def read_results(path: Path) -> Results:
+    """results.json at ``path`` as :class:`Results` (read and checked as by
+    :func:`read_results_json`; UserInputError naming the file and fields)."""
+    return _read(path)[1]
 
 
 def parse_results(data: Any, source: str = "results.json") -> Results:
-    """A results document (parsed JSON) as :class:`Results`, or ValueError."""
-    if not isinstance(data, dict):
-        raise ValueError(f"{source}: not a JSON object")
-    try:
-        return Results.model_validate(data)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        loc = ".".join(str(p) for p in err["loc"])
-        raise ValueError(f"{source}: {loc}: {err['msg']}") from None
+    """A results document (parsed JSON) as :class:`Results`, or ValueError
+    naming ``source`` and the fields (:func:`results_problems`)."""
+    res, problems = _checked(data)
+    if res is None:
+        raise ValueError(f"{source}: " + "; ".join(problems[:3]))
+    return res

@@ -33,7 +33,7 @@ from orthod import safe_read
 from orthod.errors import UserInputError
 from orthod.estimate.angles import pair_name
 from orthod.estimate.correction_matrix import MAX_CONDITION
-from orthod.store import read_results
+from orthod.estimate.results import read_results_json
 
 PAIRS = ("xy", "xz", "yz")
 
@@ -242,7 +242,7 @@ def load_compensation(run_dir: str | Path) -> RunCompensation:
             f"{results}: cannot load the compensation ({why}); give a run directory of a "
             "completed run"
         )
-    doc = read_results(results)  # bounded, and every field it reads has its type
+    doc = read_results_json(results)  # bounded, and every field it reads has its type
     comp = doc.get("compensation")
     if not isinstance(comp, dict) or comp.get("matrix") is None:
         why = comp.get("reason", "none was computed") if isinstance(comp, dict) else "missing"

@@ -25,10 +25,11 @@ import yaml
 from orthod.errors import OrthodError, UserInputError
 from orthod.estimate.analysis import TrajectorySamples, analyze
 from orthod.estimate.angles import included_angle_deg, pairs
+from orthod.estimate.results import read_results_json
 from orthod.estimate.straightness import line_deviations, plane_straightness
 from orthod.safe_read import UnreadableFile, read_text
 from orthod.safe_read import exists as safe_exists
-from orthod.store import Sample, read_events, read_results, read_samples, to_trajectories
+from orthod.store import Sample, read_events, read_samples, to_trajectories
 
 _GROUP_RE = re.compile(r"^(?P<prefix>.+?)[-_.]?(?P<axis>[xyzXYZ])$")
 
@@ -272,7 +273,7 @@ def load_json(path: Path) -> tuple[dict | None, str]:
     """
     if not safe_exists(path):
         return None, "no results.json: the run did not complete an analysis"
-    return read_results(path), ""
+    return read_results_json(path), ""
 
 
 def load_campaign(path: Path) -> tuple[dict, str]:
