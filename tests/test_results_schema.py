@@ -155,3 +155,26 @@ def test_the_demo_run_validates(demo_run: Path) -> None:
     assert validate(doc) == []
     assert read_results(demo_run / "results.json").unknown_keys() == []
     assert isinstance(Results.model_validate(doc).lines["x"].rms_residual_mm, float)
+
+
+def test_the_one_check_names_each_bad_field_in_the_readers_words() -> None:
+    """results_problems (the Results models' check) is what the report and the
+    export refuse a file with: each bad field once, with what it should be."""
+    from orthod.estimate.results import results_problems
+
+    assert results_problems([]) == ["not a JSON object"]
+    assert results_problems({"lines": [1, 2]}) == ["lines: a mapping of line name to line expected"]
+    bad_line = {"point_mm": [1, 2], "direction": [1, "a", 3], "rejected": [1, "a"]}
+    assert results_problems({"lines": {"x": bad_line}}) == [
+        "lines.x.point_mm: three numbers expected",
+        "lines.x.direction: three numbers expected",
+        "lines.x.rejected: a list of point indices expected",
+    ]
+    assert results_problems({"angles": {"xy": {"angle_deg": 90, "k": "two"}}}) == [
+        "angles.xy.k: a number expected"  # one problem, not one per member of int | float
+    ]
+    assert results_problems({"compensation": {"matrix": [[1, 0], [0, 1]]}}) == [
+        "compensation.matrix: a 3×3 matrix of numbers expected"
+    ]
+    assert results_problems({"run": {"name": 3}}) == ["run: a mapping with name and dir expected"]
+    assert results_problems({"lines": {"x": {"stage_direction": None}}}) == []
