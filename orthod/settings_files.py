@@ -10,19 +10,81 @@ campaign, bench and analysis files (:mod:`orthod.config`), studies, re-analysis.
 from __future__ import annotations
 
 import types
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union, get_args, get_origin
+from typing import Annotated, Any, Literal, TypeVar, Union, get_args, get_origin
 
 import yaml
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, GetCoreSchemaHandler, GetJsonSchemaHandler, ValidationError
+from pydantic.json_schema import JsonSchemaValue
+from pydantic_core import CoreSchema, core_schema
 
 from orthod.errors import ConfigError
 from orthod.safe_read import UnreadableFile, read_text
 from orthod.yamlio import YamlRefused, load_yaml
 
+#: a field's key path in its file: mapping keys and list indices
+FieldPath = tuple[str | int, ...]
+#: field path → 1-based line of its key (or item) in the file
+LineMap = dict[FieldPath, int]
+#: the problems a ConfigError prints: (field path text, line, reason)
+Problem = tuple[str, int | None, str]
 
-def _line_map(node: yaml.Node, path: tuple = (), out: dict | None = None) -> dict:
+M = TypeVar("M", bound=BaseModel)
+
+
+class LazyModel:
+    """A field validated by a model that is imported when a value needs it: a
+    backend's section of a file (a bench file's ``sim:``), whose model lives in
+    the backend and must not be loaded with the file format itself.
+
+    Use as ``Annotated[Any, LazyModel(load, name)]``, ``load()`` returning the
+    model class (importing it there), ``name`` unique among lazy fields. The value is validated by that model exactly
+    as if the field were declared with it — pydantic merges the model's errors
+    under the field's path, so messages, paths and lines are the same —, it
+    serialises as that model does, ``model_json_schema`` shows the model (a
+    ``$ref`` to it in ``$defs``), and :func:`bool_problems` walks into it.
+    """
+
+    def __init__(self, load: Callable[[], type[BaseModel]], name: str) -> None:
+        self._load = load
+        self.name = name
+
+    def model(self) -> type[BaseModel]:
+        """The model (imported on the first call)."""
+        return self._load()
+
+    def _validate(self, value: Any) -> BaseModel:
+        return self.model().model_validate(value)
+
+    def __get_pydantic_core_schema__(
+        self, source: Any, handler: GetCoreSchemaHandler
+    ) -> CoreSchema:
+        # serialised as Any: pydantic serialises the model instance with its own
+        # schema, passing on mode, exclude_none and by_alias. The ref makes the JSON
+        # schema what a field declared with the model has (no title of its own)
+        return core_schema.no_info_plain_validator_function(
+            self._validate, ref=f"orthod.settings_files.LazyModel:{self.name}"
+        )
+
+    def __get_pydantic_json_schema__(
+        self, schema: CoreSchema, handler: GetJsonSchemaHandler
+    ) -> JsonSchemaValue:
+        inner = self.model().__pydantic_core_schema__
+        ref = core_schema.definition_reference_schema(str(inner["ref"]))
+        return handler(core_schema.definitions_schema(ref, [inner]))
+
+
+def _lazy_model(tp: Any) -> type[BaseModel] | None:
+    """The model of an ``Annotated[…, LazyModel(…)]`` type, else None."""
+    if get_origin(tp) is Annotated:
+        for meta in get_args(tp)[1:]:
+            if isinstance(meta, LazyModel):
+                return meta.model()
+    return None
+
+
+def _line_map(node: yaml.Node, path: FieldPath = (), out: LineMap | None = None) -> LineMap:
     """Field path → 1-based line of its key (or item) in the YAML text."""
     out = {} if out is None else out
     if isinstance(node, yaml.MappingNode):
@@ -38,7 +100,7 @@ def _line_map(node: yaml.Node, path: tuple = (), out: dict | None = None) -> dic
     return out
 
 
-def read_yaml(path: Path) -> tuple[Any, dict]:
+def read_yaml(path: Path) -> tuple[Any, LineMap]:
     """Parse a YAML file; returns (data, line map). Errors name the file and line."""
     try:
         # bounded: a FIFO, a device or a huge file is refused before it is read
@@ -60,14 +122,14 @@ def read_yaml(path: Path) -> tuple[Any, dict]:
     return data, (_line_map(node) if node is not None else {})
 
 
-def format_loc(loc: tuple, data: Any) -> tuple[tuple, str]:
+def format_loc(loc: FieldPath, data: Any) -> tuple[FieldPath, str]:
     """Turn a pydantic error location into the path of the field in the data.
 
     Pydantic puts labels into locations that are not keys of the file: the
     tag of a tagged union (the section's ``driver``) and validator names.
     Walking the data alongside tells them apart.
     """
-    path: list = []
+    path: list[str | int] = []
     cur = data
     for part in loc:
         if isinstance(cur, dict) and part not in cur and part == cur.get("driver"):
@@ -92,16 +154,16 @@ def format_loc(loc: tuple, data: Any) -> tuple[tuple, str]:
 
 
 def validation_problems(
-    exc: ValidationError, data: Any, lines: dict, prefix: tuple = ()
-) -> list[tuple[str, int | None, str]]:
+    exc: ValidationError, data: Any, lines: LineMap, prefix: FieldPath = ()
+) -> list[Problem]:
     """A pydantic error as (field path, line, reason) problems for a ConfigError.
 
     ``prefix``: the key path of ``data`` in its file (a section validated alone).
     Reasons in the file's terms: "unknown key", "unknown driver …", a union
     field's alternatives joined into one message.
     """
-    problems: list[tuple[str, int | None, str]] = []
-    prev_loc: dict[int, tuple] = {}
+    problems: list[Problem] = []
+    prev_loc: dict[int, FieldPath] = {}
     for err in exc.errors():
         path, text = format_loc(tuple(err["loc"]), data)
         line = None
@@ -135,7 +197,7 @@ def validation_problems(
     return problems
 
 
-def _is_union(loc: tuple) -> bool:
+def _is_union(loc: FieldPath) -> bool:
     return any(isinstance(p, str) and ("[" in p or p.startswith("literal")) for p in loc)
 
 
@@ -167,7 +229,10 @@ def _bools_as_numbers(tp: Any, value: Any, path: tuple[Any, ...]) -> Iterator[tu
             yield path
         return
     origin = get_origin(tp)
-    if origin is Annotated:
+    lazy = _lazy_model(tp)
+    if lazy is not None:
+        yield from _bools_as_numbers(lazy, value, path)
+    elif origin is Annotated:
         yield from _bools_as_numbers(get_args(tp)[0], value, path)
     elif origin in (Union, types.UnionType):
         members = [a for a in _flat_union(tp) if a is not type(None)]
@@ -214,7 +279,7 @@ def _flat_union(tp: Any) -> list[Any]:
     out: list[Any] = []
     for member in get_args(tp):
         while get_origin(member) is Annotated:
-            member = get_args(member)[0]
+            member = _lazy_model(member) or get_args(member)[0]
         if get_origin(member) in (Union, types.UnionType):
             out.extend(_flat_union(member))
         else:
@@ -245,12 +310,10 @@ def line_of(lines: Mapping[tuple[Any, ...], int], path: tuple[Any, ...]) -> int 
     return next((lines[path[:n]] for n in range(len(path), 0, -1) if path[:n] in lines), None)
 
 
-def nul_problems(
-    data: Any, lines: dict, prefix: tuple[Any, ...] = ()
-) -> list[tuple[str, int | None, str]]:
+def nul_problems(data: Any, lines: LineMap, prefix: tuple[Any, ...] = ()) -> list[Problem]:
     """(field path, line, reason) for every text value holding a NUL character:
     no name, path or port of orthod's files can (the system refuses such paths)."""
-    out: list[tuple[str, int | None, str]] = []
+    out: list[Problem] = []
 
     def walk(value: Any, path: tuple[Any, ...]) -> None:
         if isinstance(value, str):
@@ -269,11 +332,11 @@ def nul_problems(
 
 
 def bool_problems(
-    model: type[BaseModel], data: Any, lines: dict, prefix: tuple[Any, ...] = ()
-) -> list[tuple[str, int | None, str]]:
+    model: type[BaseModel], data: Any, lines: LineMap, prefix: tuple[Any, ...] = ()
+) -> list[Problem]:
     """(field path, line, reason) for every boolean given where ``model`` wants a number
     or a word: ``samples_per_point: on`` is refused, not read as 1."""
-    problems: list[tuple[str, int | None, str]] = []
+    problems: list[Problem] = []
     for path in _bools_as_numbers(model, data, ()):
         full = (*prefix, *path)
         problems.append(
@@ -287,7 +350,7 @@ def bool_problems(
     return problems
 
 
-def validate_file(model: type[BaseModel], data: Any, path: Path, lines: dict) -> Any:
+def validate_file(model: type[M], data: Any, path: Path, lines: LineMap) -> M:
     """``data`` (a file's top level) validated as ``model``; problems as one ConfigError."""
     if data is None:
         data = {}
@@ -297,8 +360,8 @@ def validate_file(model: type[BaseModel], data: Any, path: Path, lines: dict) ->
 
 
 def validate_section(
-    model: type[BaseModel], data: Any, path: Path, lines: dict, prefix: tuple[Any, ...] = ()
-) -> Any:
+    model: type[M], data: Any, path: Path, lines: LineMap, prefix: tuple[Any, ...] = ()
+) -> M:
     """``data`` (the part of a file at key path ``prefix``) validated as ``model``:
     booleans standing for numbers refused first, then pydantic's problems."""
     refused = nul_problems(data, lines, prefix) + bool_problems(model, data, lines, prefix)

@@ -82,7 +82,7 @@ def rotation_matrices(theta_deg: np.ndarray) -> np.ndarray:
         s[..., 2],
         c[..., 2],
     )
-    return rw @ rv @ ru
+    return np.asarray(rw @ rv @ ru)
 
 
 def rotation_matrix(theta_deg: tuple[float, float, float]) -> np.ndarray:
@@ -109,7 +109,7 @@ def tilted(nominal: np.ndarray, tilt_deg: np.ndarray) -> np.ndarray:
     p2 = np.cross(nominal, p1)
     t = np.radians(np.asarray(tilt_deg, dtype=float))
     v = nominal + np.tan(t[..., :1]) * p1 + np.tan(t[..., 1:2]) * p2
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.asarray(v / np.linalg.norm(v, axis=-1, keepdims=True))
 
 
 def _tilt(nominal: np.ndarray, tilt_deg: tuple[float, float]) -> np.ndarray:
@@ -307,7 +307,7 @@ class BenchModel:
                     math.sin(2 * math.pi * s / period + ph[0]) * p1
                     + math.sin(2 * math.pi * s / (0.6 * period) + ph[1]) * p2
                 )
-        return d
+        return np.asarray(d)
 
     # -- sensors -------------------------------------------------------------
     def true_readings_mm(self, q: np.ndarray | None = None) -> np.ndarray:
@@ -400,7 +400,7 @@ class BenchModel:
         if faults.sensor_glitch_probability:
             hit = rng.random(3) < faults.sensor_glitch_probability
             noisy = noisy + hit * faults.sensor_glitch_mm
-        return noisy
+        return np.asarray(noisy)
 
     def raw_to_mm(self, raws: list[int]) -> dict[str, float]:
         """The HG-C path back to mm; out-of-range channels raise, never a number."""
@@ -431,7 +431,7 @@ class BenchModel:
         with self._lock:
             # whole counts of the ruler; the second round drops float noise (24.9992, not
             # 24.999200000000002), well below any resolution
-            return np.round(np.round(self.actual / res) * res, 9)
+            return np.asarray(np.round(np.round(self.actual / res) * res, 9))
 
 
 def predict_readings_mm(model: BenchModel, q: np.ndarray) -> np.ndarray:
