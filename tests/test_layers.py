@@ -6,7 +6,8 @@
 A module may import its own package, any package below it and ``drivers``;
 ``orthod`` reaches ``sim_backends`` only from the study (simulation studies)
 and the CLI (``simbench``). What breaks a rule today is listed below with its
-reason, as debt: a new arrow against the table, or a new import circle, fails.
+reason, as debt: a new arrow against the table, or a new import circle, fails, and
+so does a listed arrow that is gone (the table says what is true now).
 """
 
 from __future__ import annotations
@@ -133,6 +134,8 @@ def test_every_arrow_follows_the_table() -> None:
         (src, dst) for src, dsts in graph.items() for dst in dsts if _against_the_table(src, dst)
     }
     assert bad - set(KNOWN_ARROWS) == set()
+    # and the debt listed is still there: an arrow removed leaves the table
+    assert set(KNOWN_ARROWS) - bad == set()
 
 
 def test_drivers_import_no_orthod() -> None:
