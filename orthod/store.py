@@ -19,7 +19,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import yaml
@@ -140,6 +140,9 @@ def campaign_text(resolved: dict[str, Any]) -> str:
     return yaml.safe_dump(resolved, sort_keys=False)
 
 
+#: the kind of record :meth:`RunStore.event` is given, and returns stamped
+E = TypeVar("E", bound=Event)
+
 #: bytes kept in reserve in each run directory, freed when the disk fills so that
 #: the run's ``stop`` event can still be written
 RESERVE_BYTES = 16 * 1024
@@ -240,7 +243,7 @@ class RunStore:
         except OSError as exc:
             raise storage_error(exc, self.samples_path) from None
 
-    def event(self, record: Event, *, durable: bool = True) -> Event:
+    def event(self, record: E, *, durable: bool = True) -> E:
         """Append one event, stamped with the time now (UTC, to the ms); the record
         as written is what the listeners get. ``durable=False`` (events inside a
         point, such as corrections) defers the fsync to the point's completion."""

@@ -26,7 +26,7 @@ untyped writer wrote.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Self
 
 from pydantic import (
     BaseModel,
@@ -66,7 +66,7 @@ class Event(BaseModel):
             record._order = tuple((fields[k].alias or k) if k in fields else str(k) for k in data)
         return record
 
-    def stamped(self, t: str) -> Event:
+    def stamped(self, t: str) -> Self:
         """The same record with its time ``t`` (the store's, at writing)."""
         out = self.model_copy(update={"t": t})
         out._order = self._order
