@@ -22,8 +22,9 @@ import asyncio
 import hmac
 import json
 from collections.abc import AsyncIterator, Callable, Sequence
+from concurrent.futures import Future
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 from fastapi import Depends, FastAPI, HTTPException, Request
 from fastapi.responses import JSONResponse, Response, StreamingResponse
@@ -38,7 +39,7 @@ from orthod.daemon.intake import parse_campaign_body
 from orthod.daemon.page import NoStore, add_page
 from orthod.daemon.runs import RunState
 from orthod.errors import OrthodError
-from orthod.store import Sample, read_events, read_samples
+from orthod.store import Sample, read_run_events, read_samples
 
 #: a campaign is a few kB; anything near this is not one
 MAX_BODY_BYTES = 1024 * 1024
@@ -172,7 +173,10 @@ def _guard(token: str) -> Callable[..., None]:
     return check
 
 
-async def _await(fut: Any, what: str) -> Any:
+T = TypeVar("T")
+
+
+async def _await(fut: Future[T], what: str) -> T:
     try:
         return await asyncio.wait_for(asyncio.wrap_future(fut), HARDWARE_TIMEOUT_S)
     except TimeoutError:
@@ -282,9 +286,9 @@ def create_app(
         async def stream() -> AsyncIterator[str]:
             if feed is None:
                 run_dir = daemon.run_dir(run_id)
-                events = await asyncio.to_thread(read_events, run_dir / "events.jsonl")
+                events = await asyncio.to_thread(read_run_events, run_dir / "events.jsonl")
                 for i, ev in enumerate(events, start=1):
-                    yield FeedItem(i, str(ev.get("event", "event")), ev).encode()
+                    yield FeedItem(i, ev.event or "event", ev.to_json()).encode()
                 # then every sample, as the live stream gave them (samples.csv keeps
                 # them; events.jsonl does not)
                 samples = await asyncio.to_thread(_stored_samples, run_dir / "samples.csv")
