@@ -443,6 +443,12 @@ def report(run_dir: Annotated[Path, typer.Argument(help="run directory")]) -> No
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point: maps every error to its exit code, never a traceback for bad input."""
+    if (sys.argv[1:] if argv is None else argv) == ["--version"]:
+        # the same answer as the option's, without building the commands (start-up)
+        from orthod import __version__
+
+        typer.echo(f"orthod {__version__}")
+        return 0
     try:
         rv = app(args=argv, standalone_mode=False)
     except OrthodError as exc:
