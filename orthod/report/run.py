@@ -31,12 +31,12 @@ from orthod.estimate.results import (
     Results,
     Straightness,
     StraightnessPlane,
-    parse_results,
+    read_results,
 )
 from orthod.estimate.straightness import line_deviations, plane_straightness
 from orthod.safe_read import UnreadableFile, read_text
 from orthod.safe_read import exists as safe_exists
-from orthod.store import Sample, read_events, read_results, read_samples, to_trajectories
+from orthod.store import Sample, read_events, read_samples, to_trajectories
 from orthod.traceability import RunMeta, parse_meta, traceability
 
 _GROUP_RE = re.compile(r"^(?P<prefix>.+?)[-_.]?(?P<axis>[xyzXYZ])$")
@@ -283,17 +283,13 @@ def load_results(path: Path) -> tuple[Results | None, str]:
 
     One that is there but cannot be read, is cut short or has fields of the
     wrong type is bad input (exit 2 naming the file and field): a report
-    built over it would show a run that did not happen. Read bounded and
-    checked (:func:`orthod.store.read_results`), then parsed by the model's
-    own loader (:func:`orthod.estimate.results.parse_results`), which takes
-    older files (fields added since are optional).
+    built over it would show a run that did not happen. Read by the model's
+    own loader (:func:`orthod.estimate.results.read_results`: bounded, every
+    field checked), which takes older files (fields added since are optional).
     """
     if not safe_exists(path):
         return None, "no results.json: the run did not complete an analysis"
-    try:
-        return parse_results(read_results(path), str(path)), ""
-    except ValueError as exc:
-        raise UserInputError(str(exc)) from None
+    return read_results(path), ""
 
 
 def load_campaign(path: Path) -> tuple[dict[str, Any], str]:
