@@ -78,3 +78,15 @@ def test_results_carry_residuals_and_straightness_per_line() -> None:
     assert len(ln["residuals"]["sigma_mm"]) == 25
     assert ln["residuals"]["index"][0] == 1
     assert all(0 <= e < 360 for e in ln["residuals"]["eta_deg"])
+
+
+def test_min_zone_of_points_in_line_or_repeated_is_zero() -> None:
+    t = np.array([0.0, 1.0, 2.0, 3.0, 1.0, 2.0])
+    assert min_zone_width(t, 0.25 * t - 1.0) == 0.0  # one line: no 2-D hull
+    assert min_zone_width(np.array([1.0, 1.0, 2.0]), np.array([0.5, 0.5, 0.5])) == 0.0
+
+
+def test_min_zone_of_a_rectangle_of_points_is_its_short_side() -> None:
+    # a 10 x 0.004 grid, every corner and edge point present: the band is the short side
+    t, y = np.meshgrid(np.linspace(0.0, 10.0, 11), np.linspace(0.0, 0.004, 5))
+    assert min_zone_width(t.ravel(), y.ravel()) == pytest.approx(0.004, rel=1e-9)

@@ -500,3 +500,17 @@ def test_a_board_found_in_alarm_on_a_pressed_switch_is_homed_or_refused(homing) 
             stage.connect()
         assert b"$X" not in bytes(fake.written)
     fake.assert_done()
+
+
+def test_idle_reports_carry_wco_every_10th_and_ov_every_10th_never_together() -> None:
+    """grbl's interface document: WCO and Ov ride on one status report in every
+    few (10 of each while idle); an Ov due with a WCO comes one report later."""
+    emu, _model, _clock = make_grbl(homing_enabled=False)
+    with emu:
+        c = Client(emu.url)
+        reports = [c.status() for _ in range(31)]
+        c.close()
+    wco = [i for i, r in enumerate(reports) if "|WCO:" in r]
+    ov = [i for i, r in enumerate(reports) if "|Ov:" in r]
+    assert wco == [0, 10, 20, 30]
+    assert ov == [1, 11, 21]

@@ -12,6 +12,7 @@ import pytest
 
 from drivers.klipper.skew import square_lengths
 from orthod.machine.transform import skew_factor_from_lengths, skew_transform
+from sim_backends.wire.klipper.printer import skew_factor as emulator_skew_factor
 
 
 def _parallelogram(angle_a_deg: float, ab: float, ad: float) -> tuple[float, float, float]:
@@ -35,6 +36,8 @@ def test_the_factor_is_cot_a_of_corners_built_point_by_point(
     ac, bd, side = _parallelogram(angle, ab, ad)
     want = 1.0 / math.tan(math.radians(angle))
     assert skew_factor_from_lengths(ac, bd, side) == pytest.approx(want, abs=1e-12)
+    # the Klipper emulator's own working (from coordinates) agrees
+    assert emulator_skew_factor(ac, bd, side) == pytest.approx(want, abs=1e-12)
 
 
 def test_a_square_printed_through_a_skewed_axis_pair() -> None:

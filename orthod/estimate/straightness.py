@@ -70,25 +70,22 @@ def reference_axes(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _convex_hull(xy: np.ndarray) -> np.ndarray:
-    """Vertices of the 2-D convex hull, counter-clockwise (Andrew's monotone chain)."""
-    pts = np.unique(xy, axis=0)  # sorted by x then y
+    """Vertices of the 2-D convex hull, counter-clockwise; points inside an edge
+    are not vertices.
+
+    Qhull's (through scipy.spatial, which orthod depends on: a hull is not
+    something to write again). Points all on one line have no 2-D hull: their
+    two ends stand for it (a band of width 0).
+    """
+    from scipy.spatial import ConvexHull, QhullError  # at analysis time, not at start-up
+
+    pts = np.unique(xy, axis=0)  # sorted by x then y, each point once
     if len(pts) <= 2:
         return pts
-
-    def cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
-
-    lower: list[np.ndarray] = []
-    for p in pts:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
-            lower.pop()
-        lower.append(p)
-    upper: list[np.ndarray] = []
-    for p in pts[::-1]:
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
-            upper.pop()
-        upper.append(p)
-    return np.array(lower[:-1] + upper[:-1])
+    try:
+        return np.asarray(pts[ConvexHull(pts).vertices])
+    except QhullError:
+        return np.asarray(pts[[0, -1]])
 
 
 def min_zone_width(t: np.ndarray, y: np.ndarray) -> float:

@@ -54,7 +54,8 @@ ALARM_HOMING_RESET = 6
 ALARM_HOMING_APPROACH = 9
 CRITICAL = (ALARM_HARD_LIMIT, ALARM_SOFT_LIMIT)
 
-# report.c refresh counts (REPORT_WCO_REFRESH_*, REPORT_OVR_REFRESH_*)
+# how often a status report carries WCO and Ov, idle and busy (grbl's interface
+# document, "Real-time Status Reports": WCO every 10 to 30 reports, Ov every 10 to 20)
 WCO_IDLE, WCO_BUSY, OVR_IDLE, OVR_BUSY = 10, 30, 10, 20
 
 

@@ -386,12 +386,12 @@ class GrblEmulator(GrblMachine, SocketLine):
                 here = self._planner[-1].target if self._planner else self.mpos
                 for i, value in blk.axes.items():
                     self.wco[i] = here[i] - value
-                self._report_wco = 0
+                self._reports_before_wco = 0  # a new offset shows on the next report
             return "ok"
         if blk.clear_offset:
             with self._lock:
                 self.wco[:] = 0.0
-                self._report_wco = 0
+                self._reports_before_wco = 0  # a new offset shows on the next report
             return "ok"
         if blk.dwell_s is not None:
             with self._lock:

@@ -163,8 +163,10 @@ class GrblMachine:
         self.rapid_ov = 100
         self.spindle_ov = 100
         self._generation = 0  # bumped by every reset: lines queued before it are flushed
-        self._report_wco = 0  # report.c refresh counters
-        self._report_ovr = 0
+        # status reports still to go before the next one that carries WCO / Ov (0: this
+        # one); the first report after a reset carries WCO
+        self._reports_before_wco = 0
+        self._reports_before_ov = 0
         self.modal = Modal()
 
     # -- settings -----------------------------------------------------------------
@@ -353,7 +355,8 @@ class GrblMachine:
             return "Idle"
 
     def status_report(self) -> str:
-        """``<State|MPos:…|FS:…[|Pn:…][|WCO:…][|Ov:…]>`` (report.c)."""
+        """``<State|MPos:…|FS:…[|Pn:…][|WCO:…][|Ov:…]>``, the fields of grbl's interface
+        document ("Real-time Status Reports"; the real firmware's own output checked it)."""
         with self._lock:
             state = self.state_name()
             pos = self._position_now()
@@ -368,18 +371,20 @@ class GrblMachine:
             parts.append(f"FS:{speed:.0f},0")
             if self._pins:
                 parts.append(f"Pn:{self._pins}")
-            if self._report_wco > 0:
-                self._report_wco -= 1
-            else:
-                self._report_wco = (WCO_BUSY if busy else WCO_IDLE) - 1
-                if self._report_ovr == 0:
-                    self._report_ovr = 1
+            # WCO and Ov ride on one report in every few (fewer while busy), never both
+            # on the same one: an Ov falling due with a WCO waits for the next report
+            wco_due = self._reports_before_wco == 0
+            ov_due = self._reports_before_ov == 0 and not wco_due
+            if wco_due:
                 parts.append("WCO:" + ",".join(f"{v:.3f}" for v in self.wco))
-            if self._report_ovr > 0:
-                self._report_ovr -= 1
+                self._reports_before_wco = (WCO_BUSY if busy else WCO_IDLE) - 1
             else:
-                self._report_ovr = (OVR_BUSY if busy else OVR_IDLE) - 1
+                self._reports_before_wco -= 1
+            if ov_due:
                 parts.append(f"Ov:{self.feed_ov},{self.rapid_ov},{self.spindle_ov}")
+                self._reports_before_ov = (OVR_BUSY if busy else OVR_IDLE) - 1
+            elif self._reports_before_ov > 0:
+                self._reports_before_ov -= 1
         return "<" + "|".join(parts) + ">"
 
     # -- real-time commands --------------------------------------------------------
@@ -417,7 +422,7 @@ class GrblMachine:
                 self._held_ok = False
             self._critical = False
             self.modal = Modal()
-            self._report_wco = self._report_ovr = 0
+            self._reports_before_wco = self._reports_before_ov = 0
             lines += ["", BANNER]
             if self._pins:
                 # CHECK_LIMITS_AT_INIT: a limit switch pressed at start-up
@@ -463,7 +468,7 @@ class GrblMachine:
             if (feed, rapid, spindle) == (self.feed_ov, self.rapid_ov, self.spindle_ov):
                 return
             self.feed_ov, self.rapid_ov, self.spindle_ov = feed, rapid, spindle
-            self._report_ovr = 0  # report.c: the change is reported at once
+            self._reports_before_ov = 0  # an override change shows on the next report
             blk = self._planner[0] if self._planner else None
             if blk is not None and blk.kind == "move" and blk.hold_at is None:
                 now = self.clock.now()

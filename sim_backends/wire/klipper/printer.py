@@ -117,19 +117,22 @@ class KlippyNotReady(Exception):
 
 
 def skew_factor(ac: float, bd: float, ad: float) -> float:
-    """cot(A) of a parallelogram ABCD from its diagonals AC, BD and its side AD (mm).
+    """cot(A) of a parallelogram ABCD from its diagonals AC, BD and its side AD (mm),
+    the number SET_SKEW's three lengths mean (Klipper's Skew Correction document).
 
-    With AB and AD the sides from corner A, AC = AB + AD and BD = AD − AB, so
-    AC² + BD² = 2(AB² + AD²) gives AB, and AC² = AB² + AD² + 2·AB·AD·cos A
-    gives the angle at A.
+    Worked from coordinates, independently of orthod's own
+    :func:`orthod.machine.transform.skew_factor_from_lengths` (the emulator checks
+    it): A = (0, 0), D = (AD, 0), B = (u, v) with v > 0 and C = B + D. The two
+    circles |B + D| = AC and |B − D| = BD give, subtracted, 4·AD·u = AC² − BD²;
+    then v = √(BD² − (u − AD)²), and the factor is the run of AB over its rise, u / v.
     """
-    ab = math.sqrt(max((ac * ac + bd * bd) / 2.0 - ad * ad, 0.0))
-    if ab <= 0 or ad <= 0:
+    if not ad > 0:
         raise ValueError("the lengths do not form a parallelogram")
-    cos_a = (ac * ac - ab * ab - ad * ad) / (2.0 * ab * ad)
-    if not -1.0 < cos_a < 1.0:
+    u = (ac * ac - bd * bd) / (4.0 * ad)
+    rise2 = bd * bd - (u - ad) ** 2
+    if not rise2 > 0:
         raise ValueError("the lengths do not form a parallelogram")
-    return cos_a / math.sqrt(1.0 - cos_a * cos_a)
+    return u / math.sqrt(rise2)
 
 
 @dataclass
