@@ -124,4 +124,4 @@ class HgcModbusAi(DisplacementSensors):
                 device=self.name,
             )
             raise err
-        return mm  # type: ignore[return-value]
+        return {k: v for k, v in mm.items() if v is not None}  # none is None here

@@ -356,7 +356,8 @@ class Trajectory(_Strict):
         if isinstance(self.direction, str):
             return AXIS_DIRECTIONS[self.direction]
         norm = math.sqrt(sum(c * c for c in self.direction))
-        return tuple(c / norm for c in self.direction)  # type: ignore[return-value]
+        x, y, z = self.direction
+        return (x / norm, y / norm, z / norm)
 
 
 #: until: decided — rounds by default, at most, and the fewest points of a trajectory in

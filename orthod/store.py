@@ -314,12 +314,12 @@ def _parse_row(fields: list[str]) -> Sample:
         return None if v == "" else float(v)
 
     def vec(i: int) -> tuple[float, float, float] | None:
-        vals = (f(i), f(i + 1), f(i + 2))
-        if all(v is None for v in vals):
+        x, y, z = f(i), f(i + 1), f(i + 2)
+        if x is None and y is None and z is None:
             return None
-        if any(v is None for v in vals):
+        if x is None or y is None or z is None:
             raise ValueError("a vector has some of its three columns empty")
-        return vals  # type: ignore[return-value]
+        return (x, y, z)
 
     cmd = vec(3)
     s = vec(9)

@@ -419,7 +419,7 @@ class BenchModel:
             raise SensorOutOfRange(
                 f"{', '.join(bad)} out of range", sensor=first, readings=out, device="sim-sensors"
             )
-        return out  # type: ignore[return-value]
+        return {k: v for k, v in out.items() if v is not None}  # none is None here
 
     @property
     def sensor_resolution_mm(self) -> float:

@@ -92,7 +92,8 @@ class GrblSettings:
     @property
     def step_mm(self) -> Vec3:
         """One step of each axis, mm."""
-        return tuple(1.0 / s for s in self.steps_per_mm)  # type: ignore[return-value]
+        x, y, z = self.steps_per_mm
+        return (1.0 / x, 1.0 / y, 1.0 / z)
 
     @property
     def reports_wpos(self) -> bool:

@@ -325,7 +325,8 @@ class GrblStage(GrblSession, Stage):
             # $10 reports WPos: MPos = WPos + WCO; GRBL sends WCO every 10–30 reports.
             for _ in range(31):
                 if self._wco is not None:
-                    return tuple(w + o for w, o in zip(status.wpos, self._wco, strict=True))  # type: ignore[return-value]
+                    (wx, wy, wz), (ox, oy, oz) = status.wpos, self._wco
+                    return (wx + ox, wy + oy, wz + oz)
                 status = self.query_status()
                 if status.mpos is not None:
                     return status.mpos
@@ -367,7 +368,8 @@ class GrblStage(GrblSession, Stage):
     def move_to(self, target: Vec3) -> None:
         """Absolute move in machine coordinates; returns when Idle at the target
         (within half a step + 0.0005 mm on every axis)."""
-        target = tuple(float(t) for t in target)  # type: ignore[assignment]
+        x, y, z = target
+        target = (float(x), float(y), float(z))
         self.check_target(target)  # before anything is sent, connect included
         if self._latched is not None:
             raise self._latched

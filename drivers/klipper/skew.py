@@ -61,10 +61,16 @@ def profile_factors(section: Mapping[str, object] | None) -> dict[str, float] | 
     """xy, xz, yz of a ``[skew_correction name]`` section (``xy_skew`` …), None if incomplete."""
     if not isinstance(section, Mapping):
         return None
-    try:
-        return {p: float(section[f"{p}_skew"]) for p in PLANES}  # type: ignore[arg-type]
-    except (KeyError, TypeError, ValueError):
-        return None
+    out: dict[str, float] = {}
+    for p in PLANES:
+        value = section.get(f"{p}_skew")
+        if not isinstance(value, int | float | str):
+            return None  # absent, or not a number's text
+        try:
+            out[p] = float(value)
+        except ValueError:
+            return None
+    return out
 
 
 def is_zero(factors: Mapping[str, float]) -> bool:

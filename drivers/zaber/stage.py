@@ -292,11 +292,19 @@ class ZaberStage(ZaberSession, Stage):
                 )
 
     @property
-    def travel_mm(self) -> Mapping[str, tuple[float, float]]:  # type: ignore[override]
+    def travel_mm(self) -> Mapping[str, tuple[float, float]]:
         """The accepted box (mm): the bench's ``travel_mm``, else limit.min..limit.max."""
         if self._travel_cfg is not None:
             return self._travel_cfg
         return {a: s.limits_mm for a, s in self._attach().items()}
+
+    @travel_mm.setter
+    def travel_mm(self, box: Mapping[str, tuple[float, float]]) -> None:
+        """A box of the bench's own (mm per axis), held to the devices' limits: at once
+        when they are read already, else when they are."""
+        self._travel_cfg = {k: (float(v[0]), float(v[1])) for k, v in box.items()}
+        if self.settings is not None:
+            self._check_travel_inside_limits(self.settings)
 
     def step_mm(self) -> Vec3 | None:
         """One microstep of each axis, mm."""

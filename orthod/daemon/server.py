@@ -58,6 +58,8 @@ class _HeaderDeadlineProtocol(H11Protocol):
     head_timeout_s: float = BODY_TIMEOUT_S
     _head_timer: asyncio.TimerHandle | None = None
 
+    # typeshed's BaseProtocol takes a BaseTransport; a stream server always hands a
+    # Transport, whose write and pause_reading this protocol uses
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
         self._arm_head_timer()

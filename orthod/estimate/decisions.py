@@ -208,7 +208,7 @@ def look_verdicts(
             a.verdict == "undecided" and verdict(dev, float(a.U_deg), threshold_deg) != "undecided"
         )
         if before is not None and before.final:
-            v: str = before.verdict
+            v: Verdict = before.verdict
             decided_at, k_decided = before.decided_at, before.k_decided
         else:
             v = verdict(dev, k_look * u, threshold_deg) if trusted else "undecided"
@@ -221,7 +221,7 @@ def look_verdicts(
             U_deg=float(a.U_deg),
             k_look=k_look,
             U_look_deg=k_look * u,
-            verdict=v,  # type: ignore[arg-type]
+            verdict=v,
             final=decided_at is not None,
             decided_at=decided_at,
             k_decided=k_decided,

@@ -83,7 +83,7 @@ def _factor_lines(comp: RunCompensation, comment: str) -> list[str]:
     f = comp.factors()
     lines = [f"{comment} skew factors (Klipper/Marlin convention):"]
     for pair in PAIRS:
-        unc = None if f.U is None else (f.u[pair], f.U[pair])  # type: ignore[index]
+        unc = None if f.u is None or f.U is None else (f.u[pair], f.U[pair])
         k = f"{f.k:g}"
         pm = "(uncertainty not available)" if unc is None else f"± {unc[1]:.9f} (U, k = {k})"
         lines.append(f"{comment}   {pair} = {getattr(f, pair):+.9f} {pm}")

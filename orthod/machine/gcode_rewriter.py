@@ -151,7 +151,10 @@ class Rewriter:
         if self.travel is None:
             return
         box = self._box
-        if None not in q and all(lo <= v <= hi for v, (lo, hi) in zip(q, box, strict=True)):  # type: ignore[operator]
+        known = [v for v in q if v is not None]
+        if len(known) == len(box) and all(
+            lo <= v <= hi for v, (lo, hi) in zip(known, box, strict=True)
+        ):
             return
         # an axis not yet known (None) is not checked: put it mid-travel
         known = [
@@ -408,14 +411,15 @@ class Rewriter:
                 continue
             v = axes[a] * self.units
             if self.relative:
-                if r[i] is None:
+                here = r[i]
+                if here is None:
                     raise self._refuse(
                         line,
                         f"a relative move of {a} from a position orthod does not know "
                         f"(unknown since {self.lost_at}); make it known with an absolute "
                         "move naming X, Y and Z first",
                     )
-                r[i] = r[i] + v  # type: ignore[operator]
+                r[i] = here + v
             else:
                 r[i] = v if machine else v + self.g92[i]
         return r
@@ -427,13 +431,14 @@ class Rewriter:
             return
         for i, a in enumerate("XYZ"):
             if a in axes:
-                if self.pos[i] is None:
+                here = self.pos[i]
+                if here is None:
                     raise self._refuse(
                         line,
                         f"G92 of {a} at a position orthod does not know (unknown since "
                         f"{self.lost_at})",
                     )
-                self.g92[i] = self.pos[i] - axes[a] * self.units  # type: ignore[operator]
+                self.g92[i] = here - axes[a] * self.units
 
     def _home(self, line: _Line, code: str, axes: dict[str, float], before: list[str]) -> list[str]:
         """G28/G30: through an intermediate point to a stored one. Only a null
@@ -458,7 +463,8 @@ class Rewriter:
         r = self._target(line, axes, machine)
         self.stats.moves += 1
         prefix = "G53 " if machine else ""
-        if any(v is None for v in r):
+        known = _known(r)
+        if known is None:
             if g != 0:
                 unknown = ", ".join(a for a, v in zip("XYZ", r, strict=True) if v is None)
                 raise self._refuse(
@@ -487,7 +493,7 @@ class Rewriter:
                 f"a feed move from a position orthod does not know ({unknown} unknown since "
                 f"{self.lost_at}); move to an absolute X, Y, Z first (G0)",
             )
-        rr = (float(r[0]), float(r[1]), float(r[2]))  # type: ignore[arg-type]
+        rr = (float(known[0]), float(known[1]), float(known[2]))
         self.pos = list(rr)
         q = self._command(rr)
         self._check_travel(line, q)

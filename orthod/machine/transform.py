@@ -95,8 +95,9 @@ class RunCompensation:
         """xy = M₁₂/M₂₂, xz = M₁₃/M₃₃, yz = M₂₃/M₃₃, uncertainties propagated from
         the run's angle uncertainties (linear, the three angles independent)."""
         f = _factors_from_axes(self.axes)
-        parts = [self.propagate(lambda *v, i=i: v[i]) for i in range(3)]
-        if any(p is None for p in parts):
+        found = [self.propagate(lambda *v, i=i: v[i]) for i in range(3)]
+        parts = [p for p in found if p is not None]
+        if len(parts) < len(found):
             return SkewFactors(
                 *f,
                 u=None,
@@ -106,8 +107,8 @@ class RunCompensation:
             )
         return SkewFactors(
             *f,
-            u={pair: p[0] for pair, p in zip(PAIRS, parts, strict=True)},  # type: ignore[index]
-            U={pair: p[1] for pair, p in zip(PAIRS, parts, strict=True)},  # type: ignore[index]
+            u={pair: p[0] for pair, p in zip(PAIRS, parts, strict=True)},
+            U={pair: p[1] for pair, p in zip(PAIRS, parts, strict=True)},
             k=self.k,
         )
 

@@ -155,7 +155,7 @@ class WireBench:
         self.analog = AnalogInputModule(
             device_id=opts.sensors_device_id,
             encoding=sensors.encoding,
-            input_range_v=tuple(sensors.input_range_v),  # type: ignore[arg-type]
+            input_range_v=sensors.input_range_v,
         )
         self.counts_per_mm = opts.counts_per_mm or round(1.0 / sim.encoders.resolution_mm, 9)
         self.counter: CounterModule | None = None

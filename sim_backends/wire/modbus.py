@@ -363,6 +363,8 @@ class ModbusLineServer(LoopbackServer):
             self._ready.set()
             return
         self._loop = asyncio.get_running_loop()
+        # pymodbus types its listening transport as a BaseTransport; a TCP server's is an
+        # asyncio Server, whose sockets hold the port the OS chose
         self.port = self._server.transport.sockets[0].getsockname()[1]  # type: ignore[attr-defined]
         self._ready.set()
         await self._server.serving
