@@ -509,7 +509,8 @@ def read_events(path: Path, skipped: list[int] | None = None) -> list[dict[str, 
     A line that is not a JSON object (a hand edit, a foreign tool) is not an
     event: it is left out, and its line number appended to ``skipped`` when
     given, so that a caller can say so. A missing file has no events. The same
-    records typed: :func:`read_run_events`.
+    records typed, as orthod itself reads them: :func:`read_run_events` (this
+    untyped form is kept for the tests and outside tools).
     """
     out: list[dict[str, Any]] = []
     if not safe_exists(path):

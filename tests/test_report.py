@@ -18,6 +18,7 @@ import pytest
 import yaml
 
 from orthod.cli.main import main
+from orthod.documents.events import OtherEvent, parse_event
 from orthod.estimate.results import LineRecord
 from orthod.report import build_report, line_residuals, run_status, trajectory_groups
 from orthod.store import read_samples, to_trajectories
@@ -281,17 +282,31 @@ def test_killed_run_and_hostile_text_are_reported_escaped(tmp_path: Path) -> Non
 
 
 def test_run_status_times_and_counts_events() -> None:
-    events = [
+    # starts without their other fields: OtherEvents, read for what they say
+    records = [
         {"t": "2026-01-01T00:00:00.000+00:00", "event": "start", "total_points": 6},
         {"t": "2026-01-01T00:00:01.000+00:00", "event": "correction"},
         {"t": "2026-01-01T00:00:02.000+00:00", "event": "correction"},
         {"t": "2026-01-01T00:00:03.000+00:00", "event": "resume_run", "total_points": 6},
         {"t": "2026-01-01T00:01:30.500+00:00", "event": "stop", "status": "completed"},
     ]
+    events = [parse_event(r) for r in records]
     st = run_status(events, samples_count=6, last_time_s=12.5)
     assert (st.status, st.total_points, st.acquired, st.resumes) == ("completed", 6, 6, 1)
     assert st.wall_s == pytest.approx(90.5)
     assert st.counts["correction"] == 2
+
+
+def test_a_stop_or_fault_that_does_not_fit_its_model_still_counts() -> None:
+    records = [
+        {"t": "2026-01-01T00:00:00.000+00:00", "event": "fault", "error": None, "index": 3},
+        {"t": "2026-01-01T00:00:01.000+00:00", "event": "stop", "reason": "killed"},
+    ]
+    events = [parse_event(r) for r in records]
+    assert all(isinstance(ev, OtherEvent) for ev in events)
+    st = run_status(events, samples_count=0, last_time_s=None)
+    assert (st.status, st.reason, st.ended) == ("unknown", "killed", records[1]["t"])
+    assert st.faults == [events[0]]
 
 
 def test_groups_are_found_by_name_prefix_before_an_axis_letter() -> None:

@@ -10,8 +10,8 @@ time per point); and for a run with ``until: decided``, its looks.
 from __future__ import annotations
 
 import math
-from typing import Any
 
+from orthod.documents.events import Event, Look
 from orthod.estimate.results import AngleRecord, Results
 from orthod.report.markup import e, fmt, table, verdict_cell
 
@@ -166,26 +166,27 @@ def decision_line(results: Results) -> str | None:
     return f"until decided: {how}" + (f"; decided: {at}" if at else "")
 
 
-def looks_html(results: Results, events: list[dict[str, Any]]) -> str:
-    """The looks of a sequential run: each look's points, boundary and pair verdicts."""
+def looks_html(results: Results, events: list[Event]) -> str:
+    """The looks of a sequential run: each look's points, boundary and pair verdicts
+    (a ``look`` line this orthod cannot read is left out)."""
     dec = results.decision
-    looks = [ev for ev in events if ev.get("event") == "look"]
+    looks = [ev for ev in events if isinstance(ev, Look)]
     if dec is None and not looks:
         return ""
     pairs = list(results.angles)
     head = ["look", "points", "k", *[f"{e(p)}: dev ± k·u / °, verdict" for p in pairs]]
     rows = []
     for ev in looks:
-        cells = [e(ev.get("look")), e(ev.get("points")), fmt(ev.get("k_look"), ".3f")]
+        cells = [e(ev.look), e(ev.points), fmt(ev.k_look, ".3f")]
         for p in pairs:
-            rec = (ev.get("pairs") or {}).get(p)
-            if not isinstance(rec, dict):
-                cells.append(e(ev.get("error", "—")))
+            rec = ev.pairs.get(p)
+            if rec is None:
+                cells.append(e("—" if ev.error is None else ev.error))
                 continue
-            mark = " (final)" if rec.get("final") else ""
+            mark = " (final)" if rec.final else ""
             cells.append(
-                f"{fmt(rec.get('deviation_deg'), '+.4f')} ± {fmt(rec.get('U_look_deg'), '.4f')} "
-                f"{verdict_cell(rec.get('verdict'))}{e(mark)}"
+                f"{fmt(rec.deviation_deg, '+.4f')} ± {fmt(rec.U_look_deg, '.4f')} "
+                f"{verdict_cell(rec.verdict)}{e(mark)}"
             )
         rows.append(cells)
     line = decision_line(results) or "the run did not end: the looks taken so far"

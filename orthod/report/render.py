@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel
 
+from orthod.documents.events import Fault, OtherEvent
 from orthod.estimate.angles import pairs
 from orthod.estimate.results import Results
 from orthod.report.certificate import certificate_html, overall_verdict, plane_labels
@@ -154,17 +155,22 @@ def _status_html(st: RunStatus) -> str:
     rows.append(["events", e(", ".join(f"{k}: {st.counts.get(k, 0)}" for k in counted))])
     out = _table(["", ""], rows, "kv")
     if st.faults:
-        frows = [
-            [
-                e(f.get("t", "")),
-                e(f.get("device", "")),
-                e(f"{f.get('trajectory', '')} {f.get('index', '')}"),
-                e(f.get("error", "")),
-            ]
-            for f in st.faults[:50]
-        ]
+        frows = [_fault_row(f) for f in st.faults[:50]]
         out += "<h3>Faults</h3>" + _table(["time", "device", "point", "error"], frows)
     return out
+
+
+def _fault_row(f: Fault | OtherEvent) -> list[str]:
+    """A fault's time, device, point and error ("" where the record has none)."""
+    if isinstance(f, Fault):
+        fields: tuple[object, ...] = (f.t, f.device, f.trajectory, f.index, f.error)
+        t, device, trajectory, index, error = ("" if v is None else v for v in fields)
+    else:  # one this orthod cannot read: its keys as written
+        x = f.model_extra or {}
+        t = "" if f.t is None else f.t
+        device, trajectory = x.get("device", ""), x.get("trajectory", "")
+        index, error = x.get("index", ""), x.get("error", "")
+    return [e(t), e(device), e(f"{trajectory} {index}"), e(error)]
 
 
 def _angle_rows(

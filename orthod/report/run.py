@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from orthod.documents.events import Event, Fault, OtherEvent, Start, Stop
 from orthod.errors import OrthodError, UserInputError
 from orthod.estimate.analysis import TrajectorySamples, analyze
 from orthod.estimate.angles import included_angle_deg, pairs
@@ -36,7 +37,7 @@ from orthod.estimate.results import (
 from orthod.estimate.straightness import line_deviations, plane_straightness
 from orthod.safe_read import UnreadableFile, read_text
 from orthod.safe_read import exists as safe_exists
-from orthod.store import Sample, read_events, read_samples, to_trajectories
+from orthod.store import Sample, read_run_events, read_samples, to_trajectories
 from orthod.traceability import RunMeta, parse_meta, traceability
 
 _GROUP_RE = re.compile(r"^(?P<prefix>.+?)[-_.]?(?P<axis>[xyzXYZ])$")
@@ -81,7 +82,8 @@ class RunStatus:
     estimated_s: float | None = None
     counts: dict[str, int] = field(default_factory=dict)
     resumes: int = 0
-    faults: list[dict[str, Any]] = field(default_factory=list)
+    #: the fault records (one this orthod cannot read as an OtherEvent, every key kept)
+    faults: list[Fault | OtherEvent] = field(default_factory=list)
 
 
 def line_residuals(
@@ -176,30 +178,51 @@ def parse_time(t: object) -> datetime | None:
         return None
 
 
-def run_status(
-    events: list[dict[str, Any]], samples_count: int, last_time_s: float | None
-) -> RunStatus:
-    """Status, reason, timing and event counts of a run."""
+def _number(ev: Event, key: str) -> int | float | None:
+    """A number among the keys of a record its model does not name (None: absent or not one)."""
+    v = (ev.model_extra or {}).get(key)
+    return v if isinstance(v, int | float) and not isinstance(v, bool) else None
+
+
+def run_status(events: list[Event], samples_count: int, last_time_s: float | None) -> RunStatus:
+    """Status, reason, timing and event counts of a run.
+
+    A ``stop`` this orthod cannot read (an :class:`OtherEvent`) still ends the
+    run, with the status "unknown" where it has none (as the daemon's
+    :func:`orthod.daemon.runs.final_state`); a ``start`` or a ``fault`` it cannot
+    read still counts, with what it says of itself.
+    """
     st = RunStatus(acquired=samples_count, bench_clock_s=last_time_s)
     for ev in events:
-        kind = str(ev.get("event", ""))
+        kind = ev.event or ""
         st.counts[kind] = st.counts.get(kind, 0) + 1
         if kind in ("start", "resume_run"):
             if st.started is None:
-                st.started = ev.get("t")
-            if ev.get("total_points") is not None:
-                st.total_points = int(ev["total_points"])
-            if ev.get("estimated_duration_s") is not None and st.estimated_s is None:
-                st.estimated_s = float(ev["estimated_duration_s"])
+                st.started = ev.t
+            total: int | float | None
+            estimated: int | float | None
+            if isinstance(ev, Start):
+                total, estimated = ev.total_points, ev.estimated_duration_s
+            else:  # one this orthod cannot read: what it says of itself
+                total = _number(ev, "total_points")
+                estimated = _number(ev, "estimated_duration_s")
+            if total is not None:
+                st.total_points = int(total)
+            if estimated is not None and st.estimated_s is None:
+                st.estimated_s = float(estimated)
             if kind == "resume_run":
                 st.resumes += 1
         elif kind == "stop":
-            st.status = str(ev.get("status", "unknown"))
-            st.reason = str(ev.get("reason", "") or "")
-            st.ended = ev.get("t")
-        elif kind == "fault":
+            if isinstance(ev, Stop):
+                st.status, st.reason = ev.status, ev.reason
+            else:  # one this orthod cannot read: whatever it says of itself
+                extra = ev.model_extra or {}
+                st.status = str(extra.get("status", "unknown"))
+                st.reason = str(extra.get("reason", "") or "")
+            st.ended = ev.t
+        elif kind == "fault" and isinstance(ev, Fault | OtherEvent):
             st.faults.append(ev)
-    if events and not any(ev.get("event") == "stop" for ev in events):
+    if events and not any(ev.event == "stop" for ev in events):
         st.status = "incomplete"
         st.reason = "no stop event: the run was killed or is still running"
     if st.started and st.ended:
@@ -310,7 +333,7 @@ class RunData:
     campaign: dict[str, Any]
     results: Results | None  # None: no usable results.json
     samples: list[Sample]
-    events: list[dict[str, Any]]
+    events: list[Event]
     trajectories: list[TrajectorySamples]
     status: RunStatus
     residuals: dict[str, LineResiduals]
@@ -328,11 +351,19 @@ class RunData:
         return self.results.lines if self.results is not None else {}
 
 
+def _start_field(start: Event | None, key: str) -> dict[str, Any] | None:
+    """The run's start's ``campaign_file`` or ``bench_file`` (None: no start, or none)."""
+    if isinstance(start, Start):
+        return start.campaign_file if key == "campaign_file" else start.bench_file
+    v = (start.model_extra or {}).get(key) if start is not None else None
+    return v if isinstance(v, dict) else None
+
+
 def run_meta(
     run_dir: Path,
     results: Results | None,
     campaign: dict[str, Any],
-    events: list[dict[str, Any]],
+    events: list[Event],
     st: RunStatus,
 ) -> RunMeta:
     """results.json's ``meta``, or the same rebuilt from campaign.yaml and events.jsonl
@@ -346,11 +377,11 @@ def run_meta(
             return parse_meta(results.meta, f"{run_dir / 'results.json'}: meta")
         except ValueError as exc:
             raise UserInputError(str(exc)) from None
-    start = next((ev for ev in events if ev.get("event") == "start"), {})
+    start = next((ev for ev in events if ev.event == "start"), None)
     rebuilt = traceability(
         campaign,
-        campaign_file=start.get("campaign_file"),
-        bench_file=start.get("bench_file"),
+        campaign_file=_start_field(start, "campaign_file"),
+        bench_file=_start_field(start, "bench_file"),
         started_utc=st.started,
         ended_utc=st.ended,
     )
@@ -381,7 +412,7 @@ def load_run(run_dir: Path) -> RunData:
         samples = []
         notes.append(str(exc))
     skipped: list[int] = []
-    events = read_events(run_dir / "events.jsonl", skipped)
+    events = read_run_events(run_dir / "events.jsonl", skipped)
     if skipped:
         notes.append(
             f"events.jsonl: {len(skipped)} line(s) that are not events ignored (line "
