@@ -228,6 +228,14 @@ def test_oversized_or_unparsable_bodies_get_4xx(workdir, serve):
     c = client(d)
     big = b"name: x\n" + b"#" * (10 * 1024 * 1024)
     assert c.post("/v1/runs", content=big, headers=YAML).status_code == 413
+    # sent chunked (no length to refuse it by): counted as it comes, still a 413, not a reset
+
+    def chunks():
+        yield b"name: x\n"
+        for _ in range(40):
+            yield b"#" * (64 * 1024)
+
+    assert c.post("/v1/runs", content=chunks(), headers=YAML).status_code == 413
     r = c.post("/v1/runs", content=b'{"name": "x", ', headers={"content-type": "application/json"})
     assert r.status_code == 400 and "invalid JSON" in r.json()["detail"]
     r = c.post("/v1/runs", content=b"name: [unclosed\n", headers=YAML)

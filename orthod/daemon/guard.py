@@ -49,6 +49,12 @@ ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
 #: how long a client may take to send a whole request body (s)
 BODY_TIMEOUT_S = 10.0
+#: a body refused as too large is still read, and dropped, up to this many bytes
+#: before the 413 goes out: a socket closed with unread data is reset by the
+#: kernel, and a client still sending would see "connection reset" instead of
+#: the answer (the server-side half of HTTP's lingering close). Past it — or past
+#: the body deadline — the connection is closed unread.
+DRAIN_BYTES = 16 * 1024 * 1024
 _WITH_BODY = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 _SECURITY_HEADERS = [(b"x-frame-options", b"DENY"), (b"x-content-type-options", b"nosniff")]
 
@@ -185,6 +191,8 @@ class RequestGuard:
             )
             return
         if length is not None and length.strip().isdigit() and int(length) > self.max_body_bytes:
+            if int(length) <= DRAIN_BYTES:
+                await self._drain(receive)
             await _refuse(send, 413, f"body larger than {self.max_body_bytes} bytes")
             return
         try:
@@ -195,11 +203,31 @@ class RequestGuard:
             )
             return
         except _TooLarge:
+            await self._drain(receive)
             await _refuse(send, 413, f"body larger than {self.max_body_bytes} bytes")
             return
         except _Disconnected:
             return
         await self.app(scope, _replay(body, receive), _secured(send))
+
+    async def _drain(self, receive: Receive) -> None:
+        """Read the rest of a refused body and drop it: at most :data:`DRAIN_BYTES`,
+        within the body deadline (see DRAIN_BYTES for why)."""
+
+        async def drop() -> None:
+            seen = 0
+            while seen <= DRAIN_BYTES:
+                message = await receive()
+                if message["type"] != "http.request":
+                    return
+                seen += len(message.get("body", b""))
+                if not message.get("more_body", False):
+                    return
+
+        try:
+            await asyncio.wait_for(drop(), self.body_timeout_s)
+        except TimeoutError:
+            pass  # a body that trickles in is not waited for: closed unread
 
     async def _read_body(self, receive: Receive) -> bytes:
         chunks: list[bytes] = []
