@@ -226,7 +226,9 @@ def test_stop_decelerates_at_accel_and_estop_stands_at_once() -> None:
 def test_dropped_and_garbled_replies_are_retried_and_never_taken_for_an_answer() -> None:
     faults = ZaberFaults(drop_probability=0.2, corrupt_probability=0.1)
     with emulator(faults=faults) as e:
-        bus = Bus("zaber", e.url, baudrate=115200, timeout_s=0.05, retries=6)
+        # 0.2 s: a drop costs one timeout, and on a loaded CI worker a reply can take
+        # longer than 50 ms (all 7 attempts of one request once timed out at 0.05 s)
+        bus = Bus("zaber", e.url, baudrate=115200, timeout_s=0.2, retries=6)
         retries: list[dict] = []
         bus.on_retry = retries.append
         stage = ZaberStage(bus, axes=axes_for("chain"), poll_interval_s=0.001)
