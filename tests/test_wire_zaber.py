@@ -240,3 +240,18 @@ def test_dropped_and_garbled_replies_are_retried_and_never_taken_for_an_answer()
         kinds = {r["error"] for r in retries}
         assert retries and kinds <= {"DeviceTimeout", "ProtocolError", "FrameError"}
         bus.close()
+
+
+def test_a_travel_box_set_later_is_held_to_the_devices_limits() -> None:
+    with emulator() as e:
+        bus = Bus("zaber", e.url, baudrate=115200, timeout_s=0.5)
+        stage = ZaberStage(bus, axes=axes_for("chain"))
+        limits = {a: s.limits_mm for a, s in stage.axis_settings().items()}
+        assert stage.travel_mm == limits  # no box of the bench's own: the devices' limits
+        inside = {a: (lo + 1.0, hi - 1.0) for a, (lo, hi) in limits.items()}
+        stage.travel_mm = inside
+        assert stage.travel_mm == inside
+        with pytest.raises(StageError, match=r"travel_mm\.x .* leaves"):
+            stage.travel_mm = {a: (lo - 5.0, hi) for a, (lo, hi) in limits.items()}
+        assert stage.travel_mm == inside  # a refused box changes nothing
+        bus.close()

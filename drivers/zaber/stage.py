@@ -302,9 +302,16 @@ class ZaberStage(ZaberSession, Stage):
     def travel_mm(self, box: Mapping[str, tuple[float, float]]) -> None:
         """A box of the bench's own (mm per axis), held to the devices' limits: at once
         when they are read already, else when they are."""
-        self._travel_cfg = {k: (float(v[0]), float(v[1])) for k, v in box.items()}
+        before, self._travel_cfg = (
+            self._travel_cfg,
+            {k: (float(v[0]), float(v[1])) for k, v in box.items()},
+        )
         if self.settings is not None:
-            self._check_travel_inside_limits(self.settings)
+            try:
+                self._check_travel_inside_limits(self.settings)
+            except StageError:
+                self._travel_cfg = before  # a refused box changes nothing
+                raise
 
     def step_mm(self) -> Vec3 | None:
         """One microstep of each axis, mm."""
